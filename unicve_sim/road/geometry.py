@@ -1,0 +1,268 @@
+"""Reference paths made of straight lines and circular arcs, with exact Frenet projection.
+
+Lanes and routes are chains of segments of constant curvature, so the projection of a point is exact
+(not a polyline approximation) and vectorised over points *and* segments: a batched environment can
+project many vehicles in one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap to (-pi, pi]."""
+    w = np.mod(np.asarray(a) + np.pi, TWO_PI) - np.pi
+    w = np.where(w <= -np.pi, w + TWO_PI, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+class GeometryError(ValueError):
+    """Bad road geometry; the message names the offending element."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A piece of constant curvature: ``curvature`` 0 is a line, > 0 turns left, < 0 turns right."""
+
+    x0: float
+    y0: float
+    heading0: float
+    length: float
+    curvature: float = 0.0
+
+    def __post_init__(self) -> None:
+        vals = (self.x0, self.y0, self.heading0, self.length, self.curvature)
+        if not all(np.isfinite(v) for v in vals):
+            raise GeometryError(f"segment has a non-finite parameter: {vals}")
+        if self.length <= 1e-6:
+            raise GeometryError(f"segment length must be positive, got {self.length!r}")
+
+    @property
+    def end(self) -> tuple[float, float, float]:
+        x, y, h = _point_on(self.x0, self.y0, self.heading0, self.curvature, self.length)
+        return float(x), float(y), float(h)
+
+    def reversed(self) -> "Segment":
+        x, y, h = self.end
+        return Segment(x, y, float(wrap_angle(h + np.pi)), self.length, -self.curvature)
+
+    def offset(self, d: float) -> "Segment":
+        """Parallel segment at lateral offset ``d`` (positive = left)."""
+        nx, ny = -np.sin(self.heading0), np.cos(self.heading0)
+        scale = 1.0 - self.curvature * d
+        if scale <= 1e-6:
+            raise GeometryError(f"offset {d} m exceeds the radius {1.0 / self.curvature:.3f} m of an arc")
+        return Segment(self.x0 + d * nx, self.y0 + d * ny, self.heading0, self.length * scale,
+                       self.curvature / scale)
+
+
+def _point_on(x0, y0, h0, k, s):
+    """Pose at arc length ``s`` along segment(s); broadcasts."""
+    x0, y0, h0, k, s = (np.asarray(v, dtype=float) for v in (x0, y0, h0, k, s))
+    h = h0 + k * s
+    small = np.abs(k) < 1e-12
+    ks = np.where(small, 1.0, k)
+    # Exact arc; the line formula where curvature vanishes.
+    x_arc = x0 + (np.sin(h) - np.sin(h0)) / ks
+    y_arc = y0 - (np.cos(h) - np.cos(h0)) / ks
+    x = np.where(small, x0 + s * np.cos(h0), x_arc)
+    y = np.where(small, y0 + s * np.sin(h0), y_arc)
+    return x, y, h
+
+
+class Path:
+    """A continuous chain of segments with cumulative arc length."""
+
+    def __init__(self, segments: Sequence[Segment], name: str = "path", tol: float = 1e-3):
+        if len(segments) == 0:
+            raise GeometryError(f"{name}: a path needs at least one segment")
+        for i in range(1, len(segments)):
+            ex, ey, eh = segments[i - 1].end
+            s = segments[i]
+            gap = float(np.hypot(s.x0 - ex, s.y0 - ey))
+            if gap > tol:
+                raise GeometryError(f"{name}: segment {i} starts {gap:.3f} m from the end of segment {i - 1}")
+            if abs(wrap_angle(s.heading0 - eh)) > 1e-2:
+                raise GeometryError(f"{name}: heading jumps by {np.degrees(wrap_angle(s.heading0 - eh)):.2f}"
+                                    f" deg at segment {i}")
+        self.name = name
+        self.segments = tuple(segments)
+        self._x0 = np.array([s.x0 for s in segments])
+        self._y0 = np.array([s.y0 for s in segments])
+        self._h0 = np.array([s.heading0 for s in segments])
+        self._len = np.array([s.length for s in segments])
+        self._k = np.array([s.curvature for s in segments])
+        self._s0 = np.concatenate([[0.0], np.cumsum(self._len)[:-1]])
+        self.length = float(self._len.sum())
+
+    # -- construction helpers -------------------------------------------------------------------
+    @classmethod
+    def line(cls, start: Sequence[float], end: Sequence[float], name: str = "line") -> "Path":
+        dx, dy = end[0] - start[0], end[1] - start[1]
+        length = float(np.hypot(dx, dy))
+        if length <= 1e-6:
+            raise GeometryError(f"{name}: zero-length line at {tuple(start)}")
+        return cls([Segment(start[0], start[1], float(np.arctan2(dy, dx)), length)], name)
+
+    def reversed(self, name: str | None = None) -> "Path":
+        return Path([s.reversed() for s in reversed(self.segments)], name or self.name + "~rev")
+
+    def offset(self, d: float, name: str | None = None) -> "Path":
+        return Path([s.offset(d) for s in self.segments], name or f"{self.name}@{d:+.2f}")
+
+    def concat(self, other: "Path", name: str | None = None) -> "Path":
+        return Path(self.segments + other.segments, name or f"{self.name}+{other.name}")
+
+    @property
+    def start_pose(self) -> tuple[float, float, float]:
+        s = self.segments[0]
+        return s.x0, s.y0, s.heading0
+
+    @property
+    def end_pose(self) -> tuple[float, float, float]:
+        return self.segments[-1].end
+
+    # -- queries ----------------------------------------------------------------------------------
+    def _segment_index(self, s: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self.segments) - 1)
+
+    def pose_at(self, s: np.ndarray | float) -> np.ndarray:
+        """(…, 3) array of x, y, heading at arc length ``s`` (clipped to the path)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        i = self._segment_index(s)
+        x, y, h = _point_on(self._x0[i], self._y0[i], self._h0[i], self._k[i], s - self._s0[i])
+        return np.stack([x, y, wrap_angle(h)], axis=-1)
+
+    def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        return self._k[self._segment_index(s)]
+
+    def to_world(self, s: np.ndarray | float, d: np.ndarray | float) -> np.ndarray:
+        """Frenet (s, d) back to world (x, y)."""
+        p = self.pose_at(s)
+        d = np.asarray(d, dtype=float)
+        return np.stack([p[..., 0] - d * np.sin(p[..., 2]), p[..., 1] + d * np.cos(p[..., 2])], axis=-1)
+
+    def sample(self, step: float = 1.0) -> np.ndarray:
+        """Poses every ``step`` metres including both ends; (n, 3)."""
+        if step <= 0:
+            raise GeometryError(f"sample step must be positive, got {step!r}")
+        n = max(2, int(np.ceil(self.length / step)) + 1)
+        return self.pose_at(np.linspace(0.0, self.length, n))
+
+    def project(self, xy: np.ndarray, s_window: tuple[float, float] | None = None) -> "FrenetPoint":
+        """Exact projection of points onto the path.
+
+        ``xy`` is (2,) or (n, 2). ``s_window`` restricts the answer to a stretch of the path, which keeps a
+        tracker from jumping to another part of a route that passes nearby.
+        """
+        pts = np.asarray(xy, dtype=float)
+        single = pts.ndim == 1
+        pts = np.atleast_2d(pts)
+        if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
+            raise ValueError(f"project expects finite (n, 2) points, got {np.asarray(xy)!r}")
+        px, py = pts[:, :1], pts[:, 1:2]  # (n, 1) against (m,) segments
+        x0, y0, h0, L, k = self._x0, self._y0, self._h0, self._len, self._k
+        c, sn = np.cos(h0), np.sin(h0)
+        dx, dy = px - x0, py - y0
+        # Lines.
+        t = dx * c + dy * sn
+        n_lat = -dx * sn + dy * c
+        s_line = np.clip(t, 0.0, L)
+        # Arcs: centre on the left for k > 0, on the right for k < 0.
+        is_arc = np.abs(k) > 1e-12
+        kk = np.where(is_arc, k, 1.0)
+        r = 1.0 / np.abs(kk)
+        cx, cy = x0 - sn / kk, y0 + c / kk
+        vx, vy = px - cx, py - cy
+        rho = np.hypot(vx, vy)
+        phi = np.arctan2(vy, vx)
+        phi0 = h0 - np.sign(kk) * np.pi / 2.0
+        dphi = np.where(kk > 0, np.mod(phi - phi0, TWO_PI), -np.mod(phi0 - phi, TWO_PI))
+        s_arc_raw = dphi / kk
+        # Past the end of the arc: snap to the nearer endpoint (the raw angle wraps past 2 pi).
+        over = s_arc_raw > L
+        ex, ey, _ = _point_on(x0, y0, h0, k, L)
+        d_start = np.hypot(px - x0, py - y0)
+        d_end = np.hypot(px - ex, py - ey)
+        s_arc = np.where(over, np.where(d_start < d_end, 0.0, L), s_arc_raw)
+        s_loc = np.where(is_arc, s_arc, s_line)
+        if s_window is not None:
+            lo, hi = float(s_window[0]), float(s_window[1])
+            if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo or hi < 0 or lo > self.length:
+                raise ValueError(f"s_window {s_window} does not overlap path {self.name} "
+                                 f"of length {self.length:.1f} m")
+            lo_i = np.clip(lo - self._s0, 0.0, L)
+            hi_i = np.clip(hi - self._s0, 0.0, L)
+            valid = (hi - self._s0 >= 0.0) & (lo - self._s0 <= L)
+            s_loc = np.clip(s_loc, lo_i, hi_i)
+        fx, fy, fh = _point_on(x0, y0, h0, k, s_loc)
+        dist = np.hypot(px - fx, py - fy)
+        if s_window is not None:
+            dist = np.where(valid, dist, np.inf)
+        j = np.argmin(dist, axis=1)
+        rows = np.arange(pts.shape[0])
+        s_out = self._s0[j] + s_loc[rows, j]
+        hx, hy, hh = fx[rows, j], fy[rows, j], fh[rows, j]
+        ox, oy = pts[:, 0] - hx, pts[:, 1] - hy
+        d_out = -ox * np.sin(hh) + oy * np.cos(hh)
+        res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=j)
+        return res.squeeze() if single else res
+
+
+@dataclass(frozen=True)
+class FrenetPoint:
+    s: np.ndarray
+    d: np.ndarray
+    heading: np.ndarray  # path heading at s
+    segment: np.ndarray
+
+    def heading_error(self, yaw: np.ndarray | float) -> np.ndarray:
+        return wrap_angle(np.asarray(yaw) - self.heading)
+
+    def squeeze(self) -> "FrenetPoint":
+        return FrenetPoint(float(self.s[0]), float(self.d[0]), float(self.heading[0]), int(self.segment[0]))
+
+
+def fillet(start: Sequence[float], end: Sequence[float], name: str = "connector") -> Path:
+    """Line-arc-line path from pose ``start`` (x, y, h) to pose ``end``.
+
+    Used for junction connectors and corners: the two rays must meet ahead of both poses, or the headings
+    must be equal and the poses colinear (a straight connector).
+    """
+    x0, y0, h0 = start
+    x1, y1, h1 = end
+    turn = float(wrap_angle(h1 - h0))
+    if abs(turn) < 1e-6:
+        path = Path.line((x0, y0), (x1, y1), name)
+        if abs(wrap_angle(path.segments[0].heading0 - h0)) > 1e-3:
+            raise GeometryError(f"{name}: straight connector is not along heading {h0:.3f}")
+        return path
+    # Solve p0 + a*u0 = p1 - b*u1 for a, b > 0.
+    u0 = np.array([np.cos(h0), np.sin(h0)])
+    u1 = np.array([np.cos(h1), np.sin(h1)])
+    A = np.column_stack([u0, u1])
+    if abs(np.linalg.det(A)) < 1e-9:
+        raise GeometryError(f"{name}: opposite headings cannot be joined by one fillet")
+    a, b = np.linalg.solve(A, np.array([x1 - x0, y1 - y0]))
+    if a <= 0 or b <= 0:
+        raise GeometryError(f"{name}: the end pose is not ahead of the start pose (a={a:.2f}, b={b:.2f})")
+    t = abs(np.tan(turn / 2.0))
+    r = min(a, b) / t
+    tangent = r * t
+    segs: list[Segment] = []
+    if a - tangent > 1e-6:
+        segs.append(Segment(x0, y0, h0, a - tangent))
+    sx, sy = (x0 + (a - tangent) * u0[0], y0 + (a - tangent) * u0[1])
+    k = np.sign(turn) / r
+    segs.append(Segment(sx, sy, h0, abs(turn) * r, k))
+    if b - tangent > 1e-6:
+        ex, ey, eh = segs[-1].end
+        segs.append(Segment(ex, ey, eh, b - tangent))
+    return Path(segs, name)
