@@ -1,0 +1,50 @@
+"""Registered driving tasks: ``tasks.load(name, seed=..., **options)`` and ``tasks.names()``."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from dm_control import composer
+
+# name -> (module, class); modules are imported on demand so listing tasks stays cheap.
+_REGISTRY: dict[str, tuple[str, str]] = {
+    "free_drive": ("tasks.free_drive", "FreeDrive"),
+}
+
+
+class UnknownTaskError(KeyError):
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0])
+
+
+def register(name: str, module: str, cls: str) -> None:
+    _REGISTRY[name] = (module, cls)
+
+
+def names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def task_class(name: str):
+    if name not in _REGISTRY:
+        raise UnknownTaskError(f"unknown task {name!r}; valid tasks: {', '.join(names())}")
+    module, cls = _REGISTRY[name]
+    return getattr(importlib.import_module(module), cls)
+
+
+def describe() -> dict[str, str]:
+    return {n: task_class(n).description for n in names()}
+
+
+def make_task(name: str, **options: Any):
+    cls = task_class(name)
+    bus_spec = options.pop("bus_spec", None)
+    return cls(cls.default_config(**options), bus_spec=bus_spec)
+
+
+def load(name: str, seed: int | None = 0, time_limit: float = float("inf"), **options: Any) -> composer.Environment:
+    """A ``dm_control.composer.Environment`` for task ``name``; same seed, same episode."""
+    task = make_task(name, **options)
+    return composer.Environment(task, time_limit=time_limit, random_state=seed,
+                                strip_singleton_obs_buffer_dim=True, raise_exception_on_physics_error=True)

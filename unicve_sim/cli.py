@@ -1,0 +1,203 @@
+"""The ``unicve-sim`` command."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def _table(rows: list[dict], cols: Sequence[str]) -> str:
+    widths = {c: max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in cols}
+    out = ["| " + " | ".join(c.ljust(widths[c]) for c in cols) + " |",
+           "|" + "|".join("-" * (widths[c] + 2) for c in cols) + "|"]
+    for r in rows:
+        out.append("| " + " | ".join(str(r.get(c, "")).ljust(widths[c]) for c in cols) + " |")
+    return "\n".join(out)
+
+
+def _fmt(x: float, nd: int = 2) -> str:
+    return f"{x:.{nd}f}"
+
+
+# -- list -------------------------------------------------------------------------------------------------
+def cmd_list(args) -> int:
+    import tasks
+
+    for name, desc in tasks.describe().items():
+        print(f"{name:24s} {desc}")
+    return 0
+
+
+# -- run --------------------------------------------------------------------------------------------------
+def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None = None, layout: str = "chase",
+             progress: bool = True, options: dict | None = None):
+    import tasks
+    from tqdm import tqdm
+
+    from agents.drivers import make_driver
+    from unicve_sim.metrics import summarize
+    from unicve_sim.runner import run_episode
+
+    env = tasks.load(task, seed=seed, **(options or {}))
+    drv = make_driver(driver)
+    runs = []
+    bar = tqdm(range(episodes), desc=f"{task}/{driver}", disable=not progress, unit="ep")
+    for k in bar:
+        vpath = None
+        if video is not None and k == 0:
+            vpath = video
+        run = run_episode(env, drv, video=vpath, meta={"seed": seed, "episode": k, "driver": driver},
+                          video_config=_video_config(layout))
+        runs.append(run)
+        r = run.record.result
+        bar.set_postfix(DS=f"{r.driving_score:.1f}", RC=f"{r.route_completion:.1f}")
+    summary = summarize([r.record.result for r in runs])
+    return runs, summary
+
+
+def _video_config(layout: str):
+    from unicve_sim.render.video import VideoConfig
+
+    if layout == "chase":
+        return VideoConfig()
+    raise ValueError(f"unknown video layout {layout!r}; valid: chase")
+
+
+def _episode_rows(runs) -> list[dict]:
+    rows = []
+    for i, run in enumerate(runs):
+        r = run.record.result
+        rows.append({"episode": i, "status": r.status.value, "RC": _fmt(r.route_completion, 1),
+                     "penalty": _fmt(r.infraction_penalty, 3), "DS": _fmt(r.driving_score, 1),
+                     "inf/km": _fmt(r.infractions_per_km, 2), "sim_s": _fmt(r.duration_s, 1),
+                     "wall_s": _fmt(run.wall_s, 1)})
+    return rows
+
+
+def cmd_run(args) -> int:
+    from unicve_sim.io import atomic_write_json
+
+    runs, summary = run_many(args.task, args.driver, args.seed, args.episodes, args.video, args.layout,
+                             progress=not args.no_progress)
+    rows = _episode_rows(runs)
+    rows.append({"episode": "mean", "RC": _fmt(summary["route_completion"], 1),
+                 "penalty": _fmt(summary["infraction_penalty"], 3), "DS": _fmt(summary["driving_score"], 1),
+                 "inf/km": _fmt(summary["infractions_per_km"], 2)})
+    print(_table(rows, ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    if args.json:
+        atomic_write_json(args.json, {"task": args.task, "driver": args.driver, "seed": args.seed,
+                                      "episodes": [r.record.to_dict() for r in runs], "summary": summary})
+        print(f"wrote {args.json}")
+    if args.video:
+        print(f"wrote {args.video}")
+    return 0
+
+
+# -- demo -------------------------------------------------------------------------------------------------
+def cmd_demo(args) -> int:
+    from unicve_sim.io import atomic_write_json
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    video = out / "demo.mp4"
+    t0 = time.perf_counter()
+    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), progress=True)
+    wall = time.perf_counter() - t0
+    run = runs[0]
+    r = run.record.result
+    print(_table(_episode_rows(runs), ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    print(f"route completion {r.route_completion:.1f}% in {r.duration_s:.1f} s simulated, {wall:.1f} s wall")
+    atomic_write_json(out / "demo_metrics.json", {**run.record.to_dict(), "wall_s": wall})
+    _save_poster(video, out / "demo_frame.png")
+    print(f"wrote {video}, {out / 'demo_metrics.json'} and {out / 'demo_frame.png'}")
+    return 0
+
+
+def _save_poster(video: Path, png: Path) -> None:
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(video)
+    n = reader.count_frames()
+    frame = reader.get_data(max(0, n // 3))
+    reader.close()
+    imageio.imwrite(png, frame)
+
+
+# -- vehicle report ---------------------------------------------------------------------------------------
+def cmd_vehicle_report(args) -> int:
+    from unicve_sim.io import atomic_write_json
+    from unicve_sim.vehicle_report import run_vehicle_report
+
+    rep = run_vehicle_report()
+    rows = [{"quantity": k, "value": (_fmt(v, 3) if isinstance(v, float) else v)} for k, v in rep.items()
+            if not isinstance(v, dict)]
+    print(_table(rows, ["quantity", "value"]))
+    if args.json:
+        atomic_write_json(args.json, rep)
+        print(f"wrote {args.json}")
+    return 0
+
+
+# -- delegated subcommands (modules that own their own argument parsing) ------------------------------------
+def _delegate(module: str, func: str = "main") -> Callable:
+    def run(args) -> int:
+        mod = importlib.import_module(module)
+        return int(getattr(mod, func)(args.rest) or 0)
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="unicve-sim", description="Autonomous minibus simulator (MuJoCo + dm_control).")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("list", help="list tasks with one-line descriptions")
+    s.set_defaults(func=cmd_list)
+
+    s = sub.add_parser("run", help="run a driver on a task and print its metrics")
+    s.add_argument("task")
+    s.add_argument("--driver", default="pure_pursuit")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--episodes", type=int, default=1)
+    s.add_argument("--json", help="write per-episode metrics and the summary here")
+    s.add_argument("--video", help="write an mp4 of the first episode here")
+    s.add_argument("--layout", default="chase", help="video layout: chase")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("demo", help="render the main demo video and print its metrics")
+    s.add_argument("--out", default="out/demo")
+    s.add_argument("--task", default="free_drive")
+    s.add_argument("--driver", default="pure_pursuit")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")
+    s.add_argument("--json")
+    s.set_defaults(func=cmd_vehicle_report)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "run" and args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        return args.func(args)
+    except (KeyError, ValueError) as e:  # bad task/driver names, bad actions: one clear line, no traceback
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+        print(f"unicve-sim: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

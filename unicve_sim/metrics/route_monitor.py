@@ -1,0 +1,336 @@
+"""Route completion, off-route distance and the CARLA LB1.0 route-ending rules, fed once a step.
+
+The task projects the ego onto its route (the road module's Frenet projection) and hands the monitor
+plain numbers: arc length ``s``, lateral offset ``d``, speed, position, step length. The monitor never
+touches MuJoCo, so it is the same for the composer task and the batched training environment.
+
+Route completion counts only route length driven while on route (|d| <= corridor half-width): each
+step whose two samples are both on route credits the stretch [s_prev, s] of the route, capped at
+speed x dt + slack so a projection that jumps (cutting a corner, a route that passes near itself)
+credits no more than the bus can have driven. RC is the covered length of the union of credited
+stretches over the route length, so driving a stretch twice counts once and a detour off route is
+never credited, even after the bus comes back. When the route completes, the last stretch to the end
+is credited, as the leaderboard sets RC to 100 on success.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from unicve_sim.metrics.driving_score import RouteResult, RouteStatus
+from unicve_sim.metrics.infractions import Infraction, InfractionType, count_by_type
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> None:
+    v = float(value)
+    ok = (v >= 0.0 if allow_zero else v > 0.0) and math.isfinite(v)
+    if not ok:
+        raise ValueError(
+            f"{name} must be {'non-negative' if allow_zero else 'positive'} and finite, got {value!r}"
+        )
+
+
+@dataclass(frozen=True)
+class EndingRules:
+    """When a route ends (LB1.0 defaults). Short test tasks override the times and distances."""
+
+    max_deviation_m: float = 30.0  # |d| beyond this: 'deviated'
+    blocked_speed_mps: float = 0.1  # below this speed ...
+    blocked_time_s: float = 180.0  # ... for this long: 'blocked'
+    timeout_s_per_m: float = 0.8  # time budget: this x route length ...
+    timeout_margin_s: float = 5.0  # ... plus this: 'timeout'
+    completion_fraction: float = 0.99  # furthest on-route progress at least this fraction ...
+    completion_radius_m: float = 10.0  # ... and within this distance of the route end: 'completed'
+
+    def __post_init__(self) -> None:
+        _positive("max_deviation_m", self.max_deviation_m)
+        _positive("blocked_speed_mps", self.blocked_speed_mps)
+        _positive("blocked_time_s", self.blocked_time_s)
+        _positive("timeout_s_per_m", self.timeout_s_per_m)
+        _positive("timeout_margin_s", self.timeout_margin_s, allow_zero=True)
+        _positive("completion_radius_m", self.completion_radius_m)
+        if not (0.0 < float(self.completion_fraction) <= 1.0):
+            raise ValueError(f"completion_fraction must be in (0, 1], got {self.completion_fraction!r}")
+
+    def timeout_s(self, route_length_m: float) -> float:
+        _positive("route_length_m", route_length_m)
+        return self.timeout_s_per_m * float(route_length_m) + self.timeout_margin_s
+
+
+@dataclass(frozen=True)
+class RouteMonitorConfig:
+    """How on-route driving is told apart from off-route driving."""
+
+    on_route_half_width_m: float = 3.5  # |d| <= this counts as on route
+    progress_slack_m: float = 0.5  # per-step credit may exceed speed x dt by this much
+
+    def __post_init__(self) -> None:
+        _positive("on_route_half_width_m", self.on_route_half_width_m)
+        _positive("progress_slack_m", self.progress_slack_m, allow_zero=True)
+
+
+class _IntervalUnion:
+    """Disjoint sorted closed intervals; the covered length of what was inserted."""
+
+    def __init__(self) -> None:
+        self._a: list[float] = []
+        self._b: list[float] = []
+
+    def add(self, a: float, b: float) -> None:
+        if b <= a:
+            return
+        i = bisect.bisect_left(self._b, a)  # first interval ending at or after a
+        j = bisect.bisect_right(self._a, b)  # intervals [i, j) overlap or touch [a, b]
+        if i < j:
+            a = min(a, self._a[i])
+            b = max(b, self._b[j - 1])
+        self._a[i:j] = [a]
+        self._b[i:j] = [b]
+
+    @property
+    def length(self) -> float:
+        return float(sum(b - a for a, b in zip(self._a, self._b)))
+
+    @property
+    def upper(self) -> float:
+        return self._b[-1] if self._b else 0.0
+
+    def intervals(self) -> list[tuple[float, float]]:
+        return list(zip(self._a, self._b))
+
+
+class RouteMonitor:
+    """Per-route bookkeeping: progress, off-route distance, infractions, ending rules.
+
+    Call :meth:`update` once per control step after physics; read :attr:`done` / :attr:`status`.
+    Infractions found by other monitors (collisions, red lights, yielding) are added with
+    :meth:`record_infraction` or :meth:`add_infractions`; they never end the route.
+    """
+
+    def __init__(
+        self,
+        route_length_m: float,
+        route_end_xy: Iterable[float],
+        *,
+        rules: EndingRules = EndingRules(),
+        config: RouteMonitorConfig = RouteMonitorConfig(),
+        start_time_s: float = 0.0,
+        extension_coefficients: Mapping[InfractionType | str, float] | None = None,
+        name: str = "",
+    ) -> None:
+        _positive("route_length_m", route_length_m)
+        end = np.asarray(route_end_xy, dtype=float)
+        if end.shape != (2,) or not np.all(np.isfinite(end)):
+            raise ValueError(f"route_end_xy must be a finite (x, y), got {route_end_xy!r}")
+        if not math.isfinite(float(start_time_s)):
+            raise ValueError(f"start_time_s must be finite, got {start_time_s!r}")
+        self.route_length_m = float(route_length_m)
+        self.route_end_xy = end
+        self.rules = rules
+        self.config = config
+        self.start_time_s = float(start_time_s)
+        self.timeout_limit_s = rules.timeout_s(self.route_length_m)
+        self.extension_coefficients = dict(extension_coefficients or {})
+        self.name = name
+
+        self._credited = _IntervalUnion()
+        self._infractions: list[Infraction] = []
+        self._status = RouteStatus.RUNNING
+        self._time = self.start_time_s
+        self._prev: tuple[float, float, bool] | None = None  # (s, speed, on_route) of last sample
+        self._xy: np.ndarray | None = None
+        self._driven = 0.0
+        self._driven_off = 0.0
+        self._slow_since: float | None = None
+        self._n_updates = 0
+
+    # -- per-step input ---------------------------------------------------------------------------
+    def update(
+        self,
+        time_s: float,
+        s_along_route: float,
+        lateral_offset_m: float,
+        speed_mps: float,
+        xy: Iterable[float],
+        dt: float,
+    ) -> RouteStatus:
+        """Take one step's sample; returns the status after it (RUNNING while the route goes on)."""
+        if self.done:
+            raise RuntimeError(
+                f"route already ended with status {self._status.value!r}; update() not allowed"
+            )
+        t, s, d, v, step = (float(x) for x in (time_s, s_along_route, lateral_offset_m, speed_mps, dt))
+        for name, val in (("time_s", t), ("s_along_route", s), ("lateral_offset_m", d), ("speed_mps", v)):
+            if not math.isfinite(val):
+                raise ValueError(f"{name} must be finite, got {val!r}")
+        _positive("dt", step)
+        if self._n_updates and t <= self._time:
+            raise ValueError(f"time_s must increase: got {t!r} after {self._time!r}")
+        if t < self.start_time_s:
+            raise ValueError(f"time_s {t!r} is before the route start time {self.start_time_s!r}")
+        p = np.asarray(xy, dtype=float)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"xy must be a finite (x, y), got {xy!r}")
+        speed = abs(v)
+        on_route = abs(d) <= self.config.on_route_half_width_m
+
+        # distance driven and its off-route part
+        if self._xy is not None:
+            step_dist = float(np.hypot(*(p - self._xy)))
+            self._driven += step_dist
+            if not on_route:
+                self._driven_off += step_dist
+        if self._prev is not None:
+            s0, v0, on0 = self._prev
+            if on0 and on_route and s > s0:
+                cap = max(speed, v0) * step + self.config.progress_slack_m
+                a = min(max(s0, 0.0), self.route_length_m)
+                b = min(max(min(s, s0 + cap), 0.0), self.route_length_m)
+                self._credited.add(a, b)
+            elif on0 and not on_route:
+                self.record_infraction(
+                    InfractionType.OFF_ROUTE, t, p, details={"lateral_offset_m": d, "s_along_route": s}
+                )
+        elif not on_route:
+            self.record_infraction(
+                InfractionType.OFF_ROUTE, t, p, details={"lateral_offset_m": d, "s_along_route": s}
+            )
+        self._prev = (s, speed, on_route)
+        self._xy = p
+        self._time = t
+        self._n_updates += 1
+
+        # ending rules, the most favourable first
+        r = self.rules
+        elapsed = t - self.start_time_s
+        dist_to_end = float(np.hypot(*(p - self.route_end_xy)))
+        if speed < r.blocked_speed_mps:
+            if self._slow_since is None:
+                self._slow_since = t
+        else:
+            self._slow_since = None
+        if (
+            self._credited.upper >= r.completion_fraction * self.route_length_m
+            and dist_to_end <= r.completion_radius_m
+        ):
+            self._credited.add(self._credited.upper, self.route_length_m)
+            self._status = RouteStatus.COMPLETED
+        elif abs(d) > r.max_deviation_m:
+            self._end(RouteStatus.DEVIATED, InfractionType.ROUTE_DEVIATION, t, p, {"lateral_offset_m": d})
+        elif self._slow_since is not None and t - self._slow_since >= r.blocked_time_s:
+            self._end(
+                RouteStatus.BLOCKED,
+                InfractionType.VEHICLE_BLOCKED,
+                t,
+                p,
+                {"stopped_for_s": t - self._slow_since},
+            )
+        elif elapsed >= self.timeout_limit_s:
+            self._end(
+                RouteStatus.TIMEOUT, InfractionType.ROUTE_TIMEOUT, t, p, {"limit_s": self.timeout_limit_s}
+            )
+        return self._status
+
+    def _end(self, status: RouteStatus, kind: InfractionType, t: float, p: np.ndarray, details: dict) -> None:
+        self.record_infraction(kind, t, p, details=details)
+        self._status = status
+
+    def stop(self) -> None:
+        """End the route for a reason of the task's own (status 'stopped'); no-op once ended."""
+        if not self.done:
+            self._status = RouteStatus.STOPPED
+
+    # -- infractions from other monitors -----------------------------------------------------------
+    def record_infraction(
+        self,
+        kind: InfractionType | str,
+        time_s: float,
+        xy: Iterable[float],
+        actor_id: int = -1,
+        actor_name: str = "",
+        details: Mapping[str, Any] | None = None,
+    ) -> Infraction:
+        inf = Infraction(
+            type=InfractionType.parse(kind),
+            time_s=float(time_s),
+            position=tuple(np.asarray(xy, dtype=float).tolist()),
+            actor_id=actor_id,
+            actor_name=actor_name,
+            details=details or {},
+        )
+        self.add_infractions([inf])
+        return inf
+
+    def add_infractions(self, infractions: Iterable[Infraction]) -> None:
+        for inf in infractions:
+            if not isinstance(inf, Infraction):
+                raise ValueError(f"expected an Infraction, got {type(inf).__name__}")  # noqa: TRY004 (house rule: ValueError)
+            self._infractions.append(inf)
+
+    # -- state ------------------------------------------------------------------------------------
+    @property
+    def status(self) -> RouteStatus:
+        return self._status
+
+    @property
+    def done(self) -> bool:
+        return self._status is not RouteStatus.RUNNING
+
+    @property
+    def route_completion(self) -> float:
+        """Percent of the route length driven while on route."""
+        return 100.0 * min(self._credited.length / self.route_length_m, 1.0)
+
+    @property
+    def max_progress_m(self) -> float:
+        """Furthest route arc length reached by on-route driving."""
+        return self._credited.upper
+
+    @property
+    def credited_intervals(self) -> list[tuple[float, float]]:
+        return self._credited.intervals()
+
+    @property
+    def distance_driven_m(self) -> float:
+        return self._driven
+
+    @property
+    def off_route_distance_m(self) -> float:
+        return self._driven_off
+
+    @property
+    def off_route_fraction(self) -> float:
+        return self._driven_off / self._driven if self._driven > 0.0 else 0.0
+
+    @property
+    def elapsed_s(self) -> float:
+        return self._time - self.start_time_s
+
+    @property
+    def on_route(self) -> bool:
+        return bool(self._prev[2]) if self._prev is not None else False
+
+    @property
+    def infractions(self) -> tuple[Infraction, ...]:
+        return tuple(self._infractions)
+
+    def result(self) -> RouteResult:
+        """The route's score so far (status 'running' if it has not ended)."""
+        return RouteResult.build(
+            self.route_completion,
+            count_by_type(self._infractions),
+            route_length_m=self.route_length_m,
+            duration_s=self.elapsed_s,
+            status=self._status,
+            off_route_fraction=self.off_route_fraction,
+            distance_driven_m=self._driven,
+            extension_coefficients=self.extension_coefficients,
+            name=self.name,
+            extras={"max_progress_m": self.max_progress_m, "off_route_distance_m": self._driven_off},
+        )

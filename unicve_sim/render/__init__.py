@@ -1,0 +1,1 @@
+"""Off-screen video, HUD overlays, plots and the meshcat bridge."""

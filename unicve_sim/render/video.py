@@ -1,0 +1,88 @@
+"""Off-screen mp4 recording at a fixed frame rate, driven by physics substeps.
+
+The control step is 0.1 s; a 20 fps video needs a frame every 10 substeps, so the recorder hooks the
+task's substep callback instead of the environment step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from unicve_sim.constants import PHYSICS_TIMESTEP
+
+
+@dataclass(frozen=True)
+class VideoConfig:
+    width: int = 640
+    height: int = 360
+    fps: int = 20
+    camera: str = "minibus/chase"
+    quality: int = 7  # imageio-ffmpeg scale 0-10
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height", "fps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v <= 0:
+                raise ValueError(f"video {name} must be a positive int, got {v!r}")
+        if self.width % 16 or self.height % 8:
+            raise ValueError(f"video size {self.width}x{self.height} must be a multiple of 16x8 for h264")
+
+
+class VideoRecorder:
+    """Renders the chase camera (or any frame function) every ``1/fps`` s of simulated time."""
+
+    def __init__(self, path: str | Path, config: VideoConfig | None = None,
+                 frame_fn: Callable[[object], np.ndarray] | None = None,
+                 overlay: Callable[[np.ndarray], np.ndarray] | None = None):
+        import imageio.v2 as imageio
+
+        self.config = config or VideoConfig()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.stem}.tmp{self.path.suffix}")
+        self._writer = imageio.get_writer(self._tmp, fps=self.config.fps, codec="libx264",
+                                          quality=self.config.quality, macro_block_size=8,
+                                          ffmpeg_log_level="error")
+        self._every = int(round(1.0 / (self.config.fps * PHYSICS_TIMESTEP)))
+        self._count = 0
+        self._frame_fn = frame_fn
+        self._overlay = overlay
+        self.frames = 0
+        self.last_frame: np.ndarray | None = None
+
+    def render(self, physics) -> np.ndarray:
+        c = self.config
+        if self._frame_fn is not None:
+            return self._frame_fn(physics)
+        return physics.render(height=c.height, width=c.width, camera_id=c.camera)
+
+    def on_substep(self, physics) -> None:
+        if self._count % self._every == 0:
+            self.add(self.render(physics))
+        self._count += 1
+
+    def add(self, frame: np.ndarray) -> None:
+        if self._overlay is not None:
+            frame = self._overlay(frame)
+        self._writer.append_data(frame)
+        self.last_frame = frame
+        self.frames += 1
+
+    def close(self) -> Path:
+        """Finish the file and move it into place (a crash never leaves a half-written mp4)."""
+        self._writer.close()
+        if self.frames == 0:
+            self._tmp.unlink(missing_ok=True)
+            raise RuntimeError(f"no frames recorded for {self.path}")
+        self._tmp.replace(self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self._writer.close()
+        finally:
+            self._tmp.unlink(missing_ok=True)

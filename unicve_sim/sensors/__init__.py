@@ -1,0 +1,1 @@
+"""Sensors: what the bus perceives, read from MuJoCo after kinematics."""
