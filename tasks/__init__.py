@@ -5,7 +5,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from dm_control import composer
+import unicve_sim  # noqa: F401  (sets MUJOCO_GL=egl before dm_control picks a GL backend)
+from dm_control import composer  # noqa: E402
 
 # name -> (module, class); modules are imported on demand so listing tasks stays cheap.
 _REGISTRY: dict[str, tuple[str, str]] = {

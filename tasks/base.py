@@ -14,7 +14,9 @@ import numpy as np
 from dm_control import composer
 from dm_control.composer.observation import observable
 
-from unicve_sim.actions import validate_action
+from dm_env import specs
+
+from unicve_sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, validate_action
 from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP
 from unicve_sim.entities.arena import TownArena
 from unicve_sim.entities.minibus import Minibus, MinibusSpec
@@ -116,6 +118,10 @@ class DrivingTask(composer.Task):
     def initialize_episode_mjcf(self, random_state) -> None:
         pass
 
+    def action_spec(self, physics):
+        """``[throttle 0..1, brake 0..1, steer -1..1]``, not the raw actuators behind it."""
+        return specs.BoundedArray((3,), np.float64, ACTION_LOW, ACTION_HIGH, name="\t".join(ACTION_NAMES))
+
     def initialize_episode(self, physics, random_state) -> None:
         lo, hi = self.config.signal_offset_range_s
         offset = float(random_state.uniform(lo, hi)) if hi > lo else lo
@@ -143,9 +149,6 @@ class DrivingTask(composer.Task):
         self.bus.apply_action(physics, act)
         self.update_actors(physics, self._world, random_state)
         self._step_contacts = set()
-
-    def before_substep(self, physics, action, random_state) -> None:
-        self.bus.before_substep(physics, random_state)
 
     def after_substep(self, physics, random_state) -> None:
         self._step_contacts |= ego_contacts(physics, self._ego_geoms, self._actors.actor_of_geom)

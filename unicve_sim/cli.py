@@ -39,7 +39,7 @@ def cmd_list(args) -> int:
 
 # -- run --------------------------------------------------------------------------------------------------
 def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None = None, layout: str = "chase",
-             progress: bool = True, options: dict | None = None):
+             progress: bool = True, options: dict | None = None, max_steps: int | None = None):
     import tasks
     from tqdm import tqdm
 
@@ -56,7 +56,7 @@ def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None
         if video is not None and k == 0:
             vpath = video
         run = run_episode(env, drv, video=vpath, meta={"seed": seed, "episode": k, "driver": driver},
-                          video_config=_video_config(layout))
+                          video_config=_video_config(layout), max_steps=max_steps)
         runs.append(run)
         r = run.record.result
         bar.set_postfix(DS=f"{r.driving_score:.1f}", RC=f"{r.route_completion:.1f}")
@@ -110,7 +110,8 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     video = out / "demo.mp4"
     t0 = time.perf_counter()
-    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), progress=True)
+    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), progress=True,
+                             max_steps=args.max_steps)
     wall = time.perf_counter() - t0
     run = runs[0]
     r = run.record.result
@@ -178,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", default="free_drive")
     s.add_argument("--driver", default="pure_pursuit")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--max-steps", type=int, default=None, help="stop early (for a quick look)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")

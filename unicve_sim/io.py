@@ -20,6 +20,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, 0o644)  # mkstemp makes owner-only files; results are meant to be shared
         os.replace(tmp_path, target)
     finally:
         if tmp_path.exists():

@@ -102,6 +102,7 @@ class TownArena(composer.Arena):
         m.option.timestep = 0.005
         m.option.integrator = "implicitfast"
         m.option.cone = "elliptic"
+        m.option.noslip_iterations = 0  # the base arena turns noslip on; it costs and is not needed here
         m.statistic.extent = 100.0
         m.statistic.center = (-60.0, 150.0, 0.0)
         m.visual.map.znear = 0.002
