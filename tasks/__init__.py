@@ -44,8 +44,16 @@ def make_task(name: str, **options: Any):
     return cls(cls.default_config(**options), bus_spec=bus_spec)
 
 
-def load(name: str, seed: int | None = 0, time_limit: float = float("inf"), **options: Any) -> composer.Environment:
-    """A ``dm_control.composer.Environment`` for task ``name``; same seed, same episode."""
+def load(name: str, seed: int | None = 0, time_limit: float = float("inf"), substep_chunk: int | None = None,
+         **options: Any) -> composer.Environment:
+    """A ``dm_control.composer.Environment`` for task ``name``; same seed, same episode.
+
+    ``substep_chunk`` physics steps run between Python hooks (see `unicve_sim.env`); 1 gives composer's
+    plain per-substep loop.
+    """
+    from unicve_sim.env import DEFAULT_CHUNK, DrivingEnvironment
+
     task = make_task(name, **options)
-    return composer.Environment(task, time_limit=time_limit, random_state=seed,
-                                strip_singleton_obs_buffer_dim=True, raise_exception_on_physics_error=True)
+    return DrivingEnvironment(task, substep_chunk=substep_chunk or DEFAULT_CHUNK, time_limit=time_limit,
+                              random_state=seed, strip_singleton_obs_buffer_dim=True,
+                              raise_exception_on_physics_error=True)

@@ -21,7 +21,8 @@ from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP
 from unicve_sim.entities.arena import TownArena
 from unicve_sim.entities.minibus import Minibus, MinibusSpec
 from unicve_sim.metrics import (CollisionTracker, EndingRules, EpisodeRecord, ProfileRecorder, RouteMonitor,
-                                RouteMonitorConfig, build_actor_table, ego_contacts)
+                                RouteMonitorConfig, build_actor_table)
+from unicve_sim.metrics.contacts import EgoContactWatcher
 from unicve_sim.road import RED, Route, TownConfig, build_town, signal_plans
 from unicve_sim.road.signals import combine_states
 from unicve_sim.world import ActorSource, WorldState, gather_actors
@@ -133,6 +134,7 @@ class DrivingTask(composer.Task):
         self._actors = build_actor_table(physics.model)
         self._ego_geoms = self.bus.geom_ids(physics)
         self._collisions = CollisionTracker.from_table(self._actors)
+        self._contact_watch = EgoContactWatcher(physics.model, self._ego_geoms, self._actors.actor_of_geom)
         end_xy = self.route.pose_at(self.end_s)[:2]
         self.monitor = RouteMonitor(self.route_length, end_xy, rules=self.config.ending,
                                     config=RouteMonitorConfig(on_route_half_width_m=self.config.on_route_half_width_m),
@@ -151,7 +153,9 @@ class DrivingTask(composer.Task):
         self._step_contacts = set()
 
     def after_substep(self, physics, random_state) -> None:
-        self._step_contacts |= ego_contacts(physics, self._ego_geoms, self._actors.actor_of_geom)
+        touching = self._contact_watch(physics.data)
+        if touching:
+            self._step_contacts |= touching
         for cb in self.substep_callbacks:
             cb(physics)
 

@@ -174,3 +174,43 @@ def ego_contacts(
     other = np.where(e1, g2, g1)[keep]
     actors = table[other]
     return set(np.unique(actors[actors >= 0]).tolist())
+
+
+class EgoContactWatcher:
+    """`ego_contacts` with the lookup tables built once, for calling after every physics chunk.
+
+    The per-call work is a handful of numpy operations on the contact arrays (a few microseconds); a
+    step with only tyre-on-road contacts returns at the first test.
+    """
+
+    def __init__(self, model: Any, ego_geom_ids: np.ndarray, actor_of_geom: np.ndarray,
+                 max_distance: float = 0.0) -> None:
+        m = _unwrap_model(model)
+        ngeom = int(m.ngeom)
+        table = np.asarray(actor_of_geom, dtype=int)
+        if table.shape != (ngeom,):
+            raise ValueError(f"actor_of_geom has shape {table.shape}, expected ({ngeom},)")
+        ego = np.asarray(ego_geom_ids, dtype=int).reshape(-1)
+        if ego.size and (ego.min() < 0 or ego.max() >= ngeom):
+            raise ValueError(f"ego_geom_ids out of range [0, {ngeom}): {ego.tolist()}")
+        self._is_ego = np.zeros(ngeom + 1, dtype=bool)  # slot -1 for flex contacts (no geom)
+        self._is_ego[ego] = True
+        # Actor of each geom, with the spare slot mapping to -1.
+        self._actor = np.append(table, -1)
+        self._max_distance = float(max_distance)
+
+    def __call__(self, data: Any) -> set[int]:
+        d = getattr(data, "ptr", data)
+        n = int(d.ncon)
+        if n == 0:
+            return set()
+        con = d.contact
+        g = np.asarray(con.geom)[:n]
+        e = self._is_ego[g]
+        hit = e[:, 0] ^ e[:, 1]
+        if not hit.any():
+            return set()
+        hit &= np.asarray(con.dist)[:n] <= self._max_distance
+        other = np.where(e[:, 0], g[:, 1], g[:, 0])[hit]
+        actors = self._actor[other]
+        return set(actors[actors >= 0].tolist())

@@ -33,7 +33,11 @@ class VideoConfig:
 
 
 class VideoRecorder:
-    """Renders the chase camera (or any frame function) every ``1/fps`` s of simulated time."""
+    """Renders the chase camera (or any frame function) every ``1/fps`` s of simulated time.
+
+    The environment calls ``on_substep`` after each physics chunk (25 ms by default), so 20 fps
+    frames land exactly on chunk boundaries.
+    """
 
     def __init__(self, path: str | Path, config: VideoConfig | None = None,
                  frame_fn: Callable[[object], np.ndarray] | None = None,
@@ -47,8 +51,8 @@ class VideoRecorder:
         self._writer = imageio.get_writer(self._tmp, fps=self.config.fps, codec="libx264",
                                           quality=self.config.quality, macro_block_size=8,
                                           ffmpeg_log_level="error")
-        self._every = int(round(1.0 / (self.config.fps * PHYSICS_TIMESTEP)))
-        self._count = 0
+        self._period = 1.0 / self.config.fps
+        self._next_t: float | None = None
         self._frame_fn = frame_fn
         self._overlay = overlay
         self.frames = 0
@@ -61,9 +65,13 @@ class VideoRecorder:
         return physics.render(height=c.height, width=c.width, camera_id=c.camera)
 
     def on_substep(self, physics) -> None:
-        if self._count % self._every == 0:
+        """Called after every physics chunk; renders when a frame is due in simulated time."""
+        t = float(physics.data.time)
+        if self._next_t is None:
+            self._next_t = t
+        if t + 0.5 * PHYSICS_TIMESTEP >= self._next_t:
             self.add(self.render(physics))
-        self._count += 1
+            self._next_t += self._period
 
     def add(self, frame: np.ndarray) -> None:
         if self._overlay is not None:
