@@ -168,21 +168,25 @@ class Path:
         if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
             raise ValueError(f"project expects finite (n, 2) points, got {np.asarray(xy)!r}")
         px, py = pts[:, :1], pts[:, 1:2]  # (n, 1) against (m,) segments
-        x0, y0, h0, L, k = self._x0, self._y0, self._h0, self._len, self._k
+        seg = np.arange(len(self.segments))
+        if s_window is not None:
+            lo, hi = float(s_window[0]), float(s_window[1])
+            if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo or hi < 0 or lo > self.length:
+                raise ValueError(f"s_window {s_window} does not overlap path {self.name} "
+                                 f"of length {self.length:.1f} m")
+            # Only the segments that overlap the window are projected on (a tracker's common case).
+            seg = np.flatnonzero((hi - self._s0 >= 0.0) & (lo - self._s0 <= self._len))
+        x0, y0, h0, L, k, s0 = (a[seg] for a in (self._x0, self._y0, self._h0, self._len, self._k, self._s0))
         c, sn = np.cos(h0), np.sin(h0)
         dx, dy = px - x0, py - y0
         # Lines.
         t = dx * c + dy * sn
-        n_lat = -dx * sn + dy * c
         s_line = np.clip(t, 0.0, L)
         # Arcs: centre on the left for k > 0, on the right for k < 0.
         is_arc = np.abs(k) > 1e-12
         kk = np.where(is_arc, k, 1.0)
-        r = 1.0 / np.abs(kk)
         cx, cy = x0 - sn / kk, y0 + c / kk
-        vx, vy = px - cx, py - cy
-        rho = np.hypot(vx, vy)
-        phi = np.arctan2(vy, vx)
+        phi = np.arctan2(py - cy, px - cx)
         phi0 = h0 - np.sign(kk) * np.pi / 2.0
         dphi = np.where(kk > 0, np.mod(phi - phi0, TWO_PI), -np.mod(phi0 - phi, TWO_PI))
         s_arc_raw = dphi / kk
@@ -194,25 +198,16 @@ class Path:
         s_arc = np.where(over, np.where(d_start < d_end, 0.0, L), s_arc_raw)
         s_loc = np.where(is_arc, s_arc, s_line)
         if s_window is not None:
-            lo, hi = float(s_window[0]), float(s_window[1])
-            if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo or hi < 0 or lo > self.length:
-                raise ValueError(f"s_window {s_window} does not overlap path {self.name} "
-                                 f"of length {self.length:.1f} m")
-            lo_i = np.clip(lo - self._s0, 0.0, L)
-            hi_i = np.clip(hi - self._s0, 0.0, L)
-            valid = (hi - self._s0 >= 0.0) & (lo - self._s0 <= L)
-            s_loc = np.clip(s_loc, lo_i, hi_i)
+            s_loc = np.clip(s_loc, np.clip(lo - s0, 0.0, L), np.clip(hi - s0, 0.0, L))
         fx, fy, fh = _point_on(x0, y0, h0, k, s_loc)
         dist = np.hypot(px - fx, py - fy)
-        if s_window is not None:
-            dist = np.where(valid, dist, np.inf)
         j = np.argmin(dist, axis=1)
         rows = np.arange(pts.shape[0])
-        s_out = self._s0[j] + s_loc[rows, j]
+        s_out = s0[j] + s_loc[rows, j]
         hx, hy, hh = fx[rows, j], fy[rows, j], fh[rows, j]
         ox, oy = pts[:, 0] - hx, pts[:, 1] - hy
         d_out = -ox * np.sin(hh) + oy * np.cos(hh)
-        res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=j)
+        res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=seg[j])
         return res.squeeze() if single else res
 
 
