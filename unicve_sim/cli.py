@@ -185,10 +185,29 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")
     s.add_argument("--json")
     s.set_defaults(func=cmd_vehicle_report)
+
+    for name, module, help_ in DELEGATED:
+        s = sub.add_parser(name, help=help_, add_help=False)
+        s.add_argument("rest", nargs=argparse.REMAINDER)
+        s.set_defaults(func=_delegate(module))
     return p
 
 
+#: subcommands whose modules parse their own arguments (``unicve-sim NAME --help`` is theirs).
+DELEGATED = [
+    ("bench", "bench.run_all", "run the benchmark suite and print its tables and targets"),
+]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    delegated = {name: module for name, module, _ in DELEGATED}
+    if argv and argv[0] in delegated:  # the module owns its arguments, --help included
+        try:
+            return int(importlib.import_module(delegated[argv[0]]).main(argv[1:]) or 0)
+        except (KeyError, ValueError) as e:
+            print(f"unicve-sim: error: {e}", file=sys.stderr)
+            return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "run" and args.episodes < 1:

@@ -1,0 +1,19 @@
+"""The benchmark suite runs (a seconds-long smoke run); timings are never asserted in tests."""
+
+from __future__ import annotations
+
+import json
+
+from bench import run_all
+
+
+def test_bench_quick_run_writes_json_with_targets(tmp_path):
+    path = tmp_path / "bench.json"
+    assert run_all.main(["--quick", "--only", "env", "--json", str(path)]) == 0
+    res = json.loads(path.read_text())
+    env = res["sections"]["env"]
+    assert env["status"] == "ok"
+    assert {r["task"] for r in env["tasks"]} >= {"free_drive"}
+    assert all(r["overhead_ratio"] > 0 for r in env["tasks"])
+    assert res["machine"]["cores"] >= 1 and res["targets"]
+    assert any("MetaDrive" in p["peer"] for p in env["peers"])
