@@ -33,6 +33,7 @@ class Semantic(enum.IntEnum):
     MARKING = 7
     SIGNAL = 8
     EGO = 9
+    TERRAIN = 10  # ground outside roads and sidewalks
 
 
 _PREFIXES = {
@@ -46,6 +47,7 @@ _PREFIXES = {
     "marking": Semantic.MARKING,
     "signal": Semantic.SIGNAL,
     "ego": Semantic.EGO,
+    "terrain": Semantic.TERRAIN,
 }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from unicve_sim.constants import GROUP_EGO, Semantic, semantic_of_geom_name
 
 #: Classes that never make an actor.
-NON_ACTOR_CLASSES = frozenset({Semantic.NONE, Semantic.ROAD, Semantic.MARKING, Semantic.EGO})
+NON_ACTOR_CLASSES = frozenset({Semantic.NONE, Semantic.ROAD, Semantic.MARKING, Semantic.EGO, Semantic.TERRAIN})
 
 #: When one top-level body holds geoms of several actor classes, the actor takes the first of these
 #: it has (a pedestrian carrying a bag is still a pedestrian).

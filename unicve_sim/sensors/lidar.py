@@ -14,13 +14,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import mujoco
 import numpy as np
 
-from unicve_sim.constants import CONTROL_TIMESTEP, LIDAR_GEOMGROUP, N_SUBSTEPS, Semantic, semantic_of_geom_name
-from unicve_sim.sensors.raycast import RayCaster, make_caster
+from unicve_sim.constants import (
+    CONTROL_TIMESTEP,
+    LIDAR_GEOMGROUP,
+    N_SUBSTEPS,
+    Semantic,
+    semantic_of_geom_name,
+)
+from unicve_sim.sensors.raycast import RayCaster, RayPattern, geomgroup_mask, make_caster
 
 EgoFrame = Callable[[object], tuple[np.ndarray, np.ndarray]]
 
@@ -67,8 +73,9 @@ class LidarSpec:
                 raise ValueError(f"{label} must be an integer in [1, 4096], got {value!r}")
         lo = _finite("elevation_min", self.elevation_min)
         hi = _finite("elevation_max", self.elevation_max)
-        if not -math.pi / 2 <= lo < hi <= math.pi / 2 and not (self.channels == 1 and lo == hi):
-            raise ValueError(f"elevation_min={lo!r} < elevation_max={hi!r} must lie in [-pi/2, pi/2]")
+        if not (-math.pi / 2 <= lo <= hi <= math.pi / 2) or (lo == hi and self.channels != 1):
+            raise ValueError(f"need -pi/2 <= elevation_min={lo!r} < elevation_max={hi!r} <= pi/2 "
+                             f"(equal only for a single channel)")
         fov = _finite("azimuth_fov", self.azimuth_fov)
         if not 0.0 < fov <= 2.0 * math.pi + 1e-12:
             raise ValueError(f"azimuth_fov must be in (0, 2 pi], got {fov!r}")
@@ -106,11 +113,9 @@ class LidarSpec:
         return -0.5 * self.azimuth_fov + (np.arange(self.azimuth_steps) + 0.5) * step
 
     def ray_directions(self) -> np.ndarray:
-        """(channels * azimuth_steps, 3) unit ray directions in the unit frame, row-major (channel, azimuth)."""
-        el = self.elevations()[:, None]
-        az = self.azimuths()[None, :]
-        d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.broadcast_to(np.sin(el), (
-            len(self.elevations()), len(self.azimuths())))], axis=-1)
+        """(channels * azimuth_steps, 3) unit ray directions in the unit frame, row-major by channel."""
+        el, az = np.meshgrid(self.elevations(), self.azimuths(), indexing="ij")
+        d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
         return d.reshape(-1, 3)
 
     def mount_rotation(self) -> np.ndarray:
@@ -124,7 +129,7 @@ class LidarSpec:
     def period_steps(self, control_timestep: float = CONTROL_TIMESTEP) -> int:
         """Control steps between two scans; the rate must divide the control rate (sensors read per step)."""
         steps = (1.0 / self.rate_hz) / control_timestep
-        k = int(round(steps))
+        k = round(steps)
         if k < 1 or abs(steps - k) > 1e-6:
             raise ValueError(f"rate_hz={self.rate_hz!r} of LiDAR {self.name!r} must divide the control rate "
                              f"{1.0 / control_timestep:g} Hz (scans happen once per control step at most)")
@@ -142,9 +147,9 @@ def default_lidar_suite() -> tuple[LidarSpec, ...]:
       units look out diagonally (+-45 deg at the front, +-135 deg at the rear).
     """
     d = math.radians
-    near = dict(channels=16, azimuth_steps=512, elevation_min=d(-45.0), elevation_max=d(45.0),
-                azimuth_fov=d(180.0), min_range=0.1, max_range=_NEAR_MAX_RANGE, rate_hz=10.0,
-                noise_std=0.01, dropout=0.005)
+    near = {"channels": 16, "azimuth_steps": 512, "elevation_min": d(-45.0), "elevation_max": d(45.0),
+            "azimuth_fov": d(180.0), "min_range": 0.1, "max_range": _NEAR_MAX_RANGE, "rate_hz": 10.0,
+            "noise_std": 0.01, "dropout": 0.005}
     return (
         LidarSpec("roof", 32, 1024, d(-25.0), d(15.0), min_range=0.5, max_range=100.0, rate_hz=10.0,
                   noise_std=0.02, dropout=0.005, position=(2.0, 0.0, 3.05)),
@@ -156,7 +161,7 @@ def default_lidar_suite() -> tuple[LidarSpec, ...]:
     )
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class LidarScan:
     """One unit's scan. ``points``/``labels`` list the returns in row-major ray order (``hit`` is True).
 
@@ -218,7 +223,8 @@ class LidarSuite:
     ``ego_frame`` is a body name or a callable ``(physics) -> (origin (3,), rotation (3, 3))`` giving
     the ego frame in the world. ``backend`` is ``"embree"`` (fast) or ``"mj_multiRay"`` (reference); the
     caster is built per compiled model (again when dm_control recompiles). ``rng`` draws range noise and
-    dropout, unit by unit in suite order (dropout uniforms for all rays, then normals for all rays).
+    dropout, unit by unit in suite order (a dropout uniform for every ray, then a normal for every return).
+    :meth:`scan` casts every unit; a unit's ``rate_hz`` sets how often its observables sample it.
     """
 
     def __init__(self, ego_frame: str | EgoFrame, rng: np.random.Generator,
@@ -241,20 +247,17 @@ class LidarSuite:
         self.ego_frame = ego_frame
         self.rng = rng
         self.backend = backend
-        self.geomgroup = tuple(int(g) for g in geomgroup)
+        self.geomgroup = tuple(int(g) for g in geomgroup_mask(geomgroup))
         self._caster: RayCaster | None = None
         self._semantic_lut = np.zeros(0, dtype=np.uint8)
         self._cache_key: tuple | None = None
         self._cache: dict[str, LidarScan] | None = None
-        # Per-unit rays in the unit frame and mounts in the ego frame, fixed for the suite's life.
-        self._dirs = [s.ray_directions() for s in self.specs]
-        self._mount_rot = [s.mount_rotation() for s in self.specs]
-        self._mount_pos = [np.array(s.position, dtype=np.float64) for s in self.specs]
-        self._dirs_ego = [d @ r.T for d, r in zip(self._dirs, self._mount_rot)]
-        self._counts = np.array([s.n_rays for s in self.specs], dtype=np.int64)
-        self._offsets = np.concatenate([[0], np.cumsum(self._counts)])
-        self._max_range = np.array([s.max_range for s in self.specs], dtype=np.float64)
-        self._directions = np.empty((int(self._counts.sum()), 3), dtype=np.float32)
+        # Rays fixed in each unit's frame and mounts in the ego frame, for the suite's whole life.
+        self.pattern = RayPattern([s.ray_directions() for s in self.specs], [s.max_range for s in self.specs])
+        self._mount_rot = np.stack([s.mount_rotation() for s in self.specs])
+        self._mount_pos = np.stack([np.array(s.position, dtype=np.float64) for s in self.specs])
+        self._dirs_ego = [(s.ray_directions() @ r.T).astype(np.float32)
+                          for s, r in zip(self.specs, self._mount_rot, strict=True)]
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -262,7 +265,7 @@ class LidarSuite:
 
     @property
     def n_rays(self) -> int:
-        return int(self._counts.sum())
+        return self.pattern.n_rays
 
     def caster(self, physics) -> RayCaster:
         """The ray caster for this physics' model (built on first use, rebuilt when the model changes)."""
@@ -275,7 +278,7 @@ class LidarSuite:
 
     def scan(self, physics) -> dict[str, LidarScan]:
         """Scan every unit now (kinematics must be current); draws noise and dropout from ``rng``."""
-        model, data = _raw(physics)
+        _, data = _raw(physics)
         caster = self.caster(physics)
         origin, rot = self.ego_frame(physics)
         origin = np.asarray(origin, dtype=np.float64)
@@ -284,14 +287,14 @@ class LidarSuite:
                                                               and np.all(np.isfinite(rot))):
             raise ValueError(f"ego_frame must return a finite (3,) origin and (3, 3) rotation, got "
                              f"{origin!r}, {rot!r}")
-        origins = np.stack([origin + rot @ p for p in self._mount_pos])
-        for u, d in enumerate(self._dirs_ego):
-            self._directions[self._offsets[u]:self._offsets[u + 1]] = d @ rot.T
-        hits = caster.cast(data, origins, self._directions, self._counts, self._max_range)
+        origins = origin + self._mount_pos @ rot.T
+        rotations = rot @ self._mount_rot  # world-from-unit, one per unit
+        hits = caster.cast(data, self.pattern, origins, rotations)
         out = {}
         t = float(data.time)
+        offsets = self.pattern.offsets
         for u, spec in enumerate(self.specs):
-            a, b = self._offsets[u], self._offsets[u + 1]
+            a, b = offsets[u], offsets[u + 1]
             out[spec.name] = self._finish(spec, u, hits.dist[a:b], hits.geom[a:b], t)
         return out
 
@@ -300,19 +303,21 @@ class LidarSuite:
         hit = (geom >= 0) & (dist >= spec.min_range)
         if spec.dropout > 0:
             hit &= self.rng.random(n, dtype=np.float32) >= spec.dropout
-        r = dist
-        if spec.noise_std > 0:
-            r = dist + np.float32(spec.noise_std) * self.rng.standard_normal(n, dtype=np.float32)
         idx = np.flatnonzero(hit)
-        rh = r[idx]
-        labels = self._semantic_lut[geom[idx]]
-        points = (self._dirs_ego[u][idx] * rh[:, None] + self._mount_pos[u]).astype(np.float32)
+        rh = dist[idx]
+        if spec.noise_std > 0:
+            rh += np.float32(spec.noise_std) * self.rng.standard_normal(len(idx), dtype=np.float32)
+        g = geom[idx]
+        labels = self._semantic_lut[g]
+        points = np.take(self._dirs_ego[u], idx, axis=0)
+        points *= rh[:, None]
+        points += self._mount_pos[u].astype(np.float32)
         ranges = np.zeros(n, dtype=np.float32)
         ranges[idx] = rh
         semantic = np.zeros(n, dtype=np.uint8)
         semantic[idx] = labels
         geom_img = np.full(n, -1, dtype=np.int32)
-        geom_img[idx] = geom[idx]
+        geom_img[idx] = g
         shape = spec.shape
         return LidarScan(name=spec.name, time=t, ranges=ranges.reshape(shape), hit=hit.reshape(shape),
                          semantic=semantic.reshape(shape), geom=geom_img.reshape(shape), points=points,
@@ -365,12 +370,19 @@ def lidar_observables(suite: LidarSuite, point_units: Sequence[str] = ("roof",),
         return 1 if period == 1 else N_SUBSTEPS * period
 
     for unit in image_units:
-        out[f"lidar_{unit}_range"] = observable.Generic(make(unit, "ranges"), update_interval=interval(unit))
-        out[f"lidar_{unit}_semantic"] = observable.Generic(make(unit, "semantic"), update_interval=interval(unit))
+        for field, key in (("ranges", "range"), ("semantic", "semantic")):
+            out[f"lidar_{unit}_{key}"] = observable.Generic(make(unit, field), update_interval=interval(unit))
     for unit in point_units:
         out[f"lidar_{unit}_points"] = observable.Generic(make(unit, "points"), update_interval=interval(unit))
     return out
 
 
-__all__ = ["LidarSpec", "LidarScan", "LidarSuite", "Semantic", "body_frame", "default_lidar_suite",
-           "lidar_observables"]
+__all__ = [
+    "LidarScan",
+    "LidarSpec",
+    "LidarSuite",
+    "Semantic",
+    "body_frame",
+    "default_lidar_suite",
+    "lidar_observables",
+]

@@ -1,9 +1,10 @@
 """Ray casting against a MuJoCo scene: the ``mj_multiRay`` reference and a fast Embree backend.
 
-Both backends answer one question for a batch of rays grouped by origin: the distance to, and the id of,
-the first geom each ray meets within its range, among the geoms a LiDAR may see. Geoms are filtered the
-way ``mj_ray`` filters them (geom group mask with groups clamped to 0..5, fully transparent geoms left
-out), so the two can be swapped and held against each other.
+Both backends answer one question for a :class:`RayPattern` (fans of rays fixed in their units' frames,
+one origin per unit) posed in the world: the distance to, and the id of, the first geom each ray meets
+within its unit's range, among the geoms a LiDAR may see. Geoms are filtered the way ``mj_ray`` filters
+them (geom group mask with groups clamped to 0..5, fully transparent geoms left out), so the two can be
+swapped and held against each other.
 
 The world is read from ``MjData.geom_xpos`` / ``geom_xmat``. Those are only current after ``mj_forward``
 or ``mj_kinematics`` (dm_control's ``Physics.step`` ends with ``mj_step1``, which computes them): after
@@ -13,8 +14,10 @@ writing ``qpos`` by hand, run kinematics before casting or the rays see the prev
 from __future__ import annotations
 
 import abc
+import itertools
 import time
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -23,7 +26,6 @@ from unicve_sim.constants import LIDAR_GEOMGROUP
 
 _GEOM = mujoco.mjtGeom
 _N_GROUPS = 6
-_CHUNK = 32  # rays per direction cone when culling rays against moving geoms
 
 
 class RayHits(NamedTuple):
@@ -33,7 +35,8 @@ class RayHits(NamedTuple):
     geom: np.ndarray
 
 
-def _geomgroup_mask(geomgroup: Sequence[int]) -> np.ndarray:
+def geomgroup_mask(geomgroup: Sequence[int]) -> np.ndarray:
+    """The 6 group flags as MuJoCo's ray functions take them (uint8), checked."""
     mask = np.asarray(geomgroup)
     if mask.shape != (_N_GROUPS,) or not np.all(np.isin(mask, (0, 1))):
         raise ValueError(f"geomgroup must be {_N_GROUPS} flags of 0 or 1, got {geomgroup!r}")
@@ -46,7 +49,7 @@ def ray_visible_geoms(model: mujoco.MjModel, geomgroup: Sequence[int] = LIDAR_GE
     A geom is left out when its (clamped) group is masked, or when it is fully transparent (geom rgba
     alpha 0 without a material, or a material with alpha 0), exactly as in MuJoCo's ray code.
     """
-    mask = _geomgroup_mask(geomgroup)
+    mask = geomgroup_mask(geomgroup)
     group = np.clip(model.geom_group, 0, _N_GROUPS - 1)
     visible = mask[group].astype(bool)
     matid = model.geom_matid
@@ -55,19 +58,56 @@ def ray_visible_geoms(model: mujoco.MjModel, geomgroup: Sequence[int] = LIDAR_GE
     return visible & (alpha != 0)
 
 
-def _check_batch(origins: np.ndarray, directions: np.ndarray, counts: np.ndarray,
-                 max_range: np.ndarray) -> None:
-    if origins.ndim != 2 or origins.shape[1] != 3:
-        raise ValueError(f"origins must have shape (U, 3), got {origins.shape}")
-    if directions.ndim != 2 or directions.shape[1] != 3:
-        raise ValueError(f"directions must have shape (N, 3), got {directions.shape}")
-    if counts.shape != (len(origins),) or max_range.shape != (len(origins),):
-        raise ValueError(f"counts {counts.shape} and max_range {max_range.shape} must have shape "
-                         f"({len(origins)},), one per origin")
-    if int(counts.sum()) != len(directions) or np.any(counts < 0):
-        raise ValueError(f"counts {counts.tolist()} must be non-negative and sum to {len(directions)} rays")
-    if not np.all(max_range > 0) or not np.all(np.isfinite(max_range)):
-        raise ValueError(f"max_range must be positive and finite, got {max_range.tolist()}")
+class RayPattern:
+    """Ray fans of several units, each fixed in its unit's frame: what a LiDAR suite casts every scan.
+
+    ``directions[u]`` is an (n_u, 3) array of unit vectors in unit ``u``'s frame, ``max_range[u]`` its
+    range. Rays are split into runs of ``chunk`` consecutive rays, each bounded by a cone (mean direction
+    and spread) computed once here, so a backend can cull whole runs against moving geoms cheaply.
+    """
+
+    def __init__(self, directions: Sequence[np.ndarray], max_range: Sequence[float], chunk: int = 32) -> None:
+        dirs = [np.asarray(d, dtype=np.float64) for d in directions]
+        if not dirs:
+            raise ValueError("directions must hold at least one unit's rays")
+        for u, d in enumerate(dirs):
+            if d.ndim != 2 or d.shape[1] != 3 or not len(d):
+                raise ValueError(f"directions[{u}] must have shape (n, 3) with n > 0, got {d.shape}")
+            if not np.allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-6):
+                raise ValueError(f"directions[{u}] must be unit vectors")
+        rng = np.asarray(max_range, dtype=np.float64)
+        if rng.shape != (len(dirs),) or not np.all(np.isfinite(rng)) or not np.all(rng > 0):
+            raise ValueError(f"max_range must be {len(dirs)} positive finite ranges, got {max_range!r}")
+        if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+            raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
+        self.n_units = len(dirs)
+        self.local = np.concatenate(dirs)
+        self.counts = np.array([len(d) for d in dirs], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(self.counts)])
+        self.max_range = rng
+        self.n_rays = int(self.counts.sum())
+        # Chunk cones: chunks never straddle two units.
+        starts, units = [], []
+        for u in range(self.n_units):
+            st = np.arange(self.offsets[u], self.offsets[u + 1], chunk)
+            starts.append(st)
+            units.append(np.full(len(st), u))
+        self.chunk_start = np.concatenate(starts)
+        self.chunk_unit = np.concatenate(units)
+        self.chunk_len = np.diff(np.append(self.chunk_start, self.n_rays))
+        mean = np.add.reduceat(self.local, self.chunk_start, axis=0)
+        mean /= np.linalg.norm(mean, axis=1, keepdims=True)
+        cos_spread = np.minimum.reduceat(
+            np.einsum("ij,ij->i", self.local, np.repeat(mean, self.chunk_len, axis=0)), self.chunk_start)
+        self.chunk_mean = mean
+        self.chunk_spread = np.arccos(np.clip(cos_spread, -1.0, 1.0)) + 1e-6
+        self.unit_chunks = [np.flatnonzero(self.chunk_unit == u) for u in range(self.n_units)]
+
+
+def _chunk_rays(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Ray indices of the chunks starting at ``starts`` with ``lengths`` rays each, in order."""
+    before = np.cumsum(lengths) - lengths  # rays of earlier chunks in the output
+    return np.repeat(starts - before, lengths) + np.arange(int(lengths.sum()))
 
 
 class RayCaster(abc.ABC):
@@ -79,33 +119,37 @@ class RayCaster(abc.ABC):
         if not isinstance(model, mujoco.MjModel):
             raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
         self.model = model
-        self.geomgroup = _geomgroup_mask(geomgroup)
+        self.geomgroup = geomgroup_mask(geomgroup)
         self.visible = ray_visible_geoms(model, self.geomgroup)
         #: seconds spent in each phase of the last cast (for benchmarks).
         self.timings: dict[str, float] = {}
 
-    def cast(self, data: mujoco.MjData, origins: np.ndarray, directions: np.ndarray, counts: np.ndarray,
-             max_range: np.ndarray) -> RayHits:
-        """First hits of rays from ``origins[u]`` along ``directions`` (unit, world frame).
+    def cast(self, data: mujoco.MjData, pattern: RayPattern, origins: np.ndarray,
+             rotations: np.ndarray) -> RayHits:
+        """First hits of ``pattern`` with unit ``u`` at ``origins[u]`` turned by ``rotations[u]`` (world).
 
-        ``counts[u]`` consecutive rows of ``directions`` start at ``origins[u]`` and see up to
-        ``max_range[u]`` metres. The data must hold current kinematics (see the module docstring).
+        The data must hold current kinematics (see the module docstring). Hits are in pattern order.
         """
+        if not isinstance(pattern, RayPattern):
+            raise ValueError(f"pattern must be a RayPattern, got {type(pattern).__name__}")
         origins = np.asarray(origins, dtype=np.float64)
-        directions = np.asarray(directions)
-        counts = np.asarray(counts, dtype=np.int64)
-        max_range = np.asarray(max_range, dtype=np.float64)
-        _check_batch(origins, directions, counts, max_range)
-        return self._cast(data, origins, directions, counts, max_range)
+        rotations = np.asarray(rotations, dtype=np.float64)
+        u = pattern.n_units
+        if origins.shape != (u, 3) or rotations.shape != (u, 3, 3):
+            raise ValueError(f"origins {origins.shape} and rotations {rotations.shape} must be ({u}, 3) and "
+                             f"({u}, 3, 3), one per unit of the pattern")
+        if not (np.all(np.isfinite(origins)) and np.all(np.isfinite(rotations))):
+            raise ValueError("origins and rotations must be finite")
+        return self._cast(data, pattern, origins, rotations)
 
     @abc.abstractmethod
-    def _cast(self, data: mujoco.MjData, origins: np.ndarray, directions: np.ndarray, counts: np.ndarray,
-              max_range: np.ndarray) -> RayHits:
+    def _cast(self, data: mujoco.MjData, pattern: RayPattern, origins: np.ndarray,
+              rotations: np.ndarray) -> RayHits:
         ...
 
 
 class MultiRayCaster(RayCaster):
-    """Reference backend: MuJoCo's own ``mj_multiRay``, one call per origin (exact, ~8 ns a ray-geom pair).
+    """Reference backend: MuJoCo's own ``mj_multiRay``, one call per unit (exact geometry).
 
     MuJoCo 4 signature, checked here: ``mj_multiRay(m, d, pnt, vec, geomgroup, flg_static, bodyexclude,
     geomid, dist, normal, nray, cutoff)``. ``cutoff`` only culls geoms by bounding sphere (planes are never
@@ -114,22 +158,17 @@ class MultiRayCaster(RayCaster):
 
     name = "mj_multiRay"
 
-    def _cast(self, data, origins, directions, counts, max_range):
+    def _cast(self, data, pattern, origins, rotations):
         t0 = time.perf_counter()
-        n = len(directions)
+        n = pattern.n_rays
         dist = np.empty(n, dtype=np.float64)
         geom = np.empty(n, dtype=np.int32)
-        vec = np.ascontiguousarray(directions, dtype=np.float64).reshape(-1)
-        start = 0
-        for u in range(len(origins)):
-            k = int(counts[u])
-            if k:
-                mujoco.mj_multiRay(self.model, data, origins[u], vec[3 * start:3 * (start + k)],
-                                   self.geomgroup, 1, -1, geom[start:start + k], dist[start:start + k],
-                                   None, k, float(max_range[u]))
-                too_far = dist[start:start + k] > max_range[u]
-                geom[start:start + k][too_far] = -1
-            start += k
+        for u in range(pattern.n_units):
+            a, b = int(pattern.offsets[u]), int(pattern.offsets[u + 1])
+            vec = np.ascontiguousarray(pattern.local[a:b] @ rotations[u].T).reshape(-1)
+            mujoco.mj_multiRay(self.model, data, origins[u], vec, self.geomgroup, 1, -1, geom[a:b],
+                               dist[a:b], None, b - a, float(pattern.max_range[u]))
+            geom[a:b][dist[a:b] > pattern.max_range[u]] = -1
         miss = geom < 0
         out = dist.astype(np.float32)
         out[miss] = np.inf
@@ -158,7 +197,7 @@ def _revolve(profile: Sequence[tuple[float, float]], segments: int) -> tuple[np.
     faces = []
     j = np.arange(segments)
     k = (j + 1) % segments
-    for a, b in zip(rings[:-1], rings[1:]):
+    for a, b in itertools.pairwise(rings):
         if len(a) == 1 and len(b) == 1:
             continue
         if len(a) == 1:
@@ -259,7 +298,8 @@ def _exact_round(gtype: int, size: np.ndarray, o: np.ndarray, d: np.ndarray) -> 
         for zc in (h, -h):
             oc = o.copy()
             oc[:, 2] -= zc
-            candidates.append(_first_root(np.einsum("ij,ij->i", oc, d), np.einsum("ij,ij->i", oc, oc) - r * r))
+            b = np.einsum("ij,ij->i", oc, d)
+            candidates.append(_first_root(b, np.einsum("ij,ij->i", oc, oc) - r * r))
     return np.fmin.reduce(candidates)
 
 
@@ -363,35 +403,42 @@ class EmbreeCaster(RayCaster):
         _, self._cluster_start = np.unique(root[order], return_index=True)
 
     # ---------------------------------------------------------------------------------- casting
-    def _cast(self, data, origins, directions, counts, max_range):
+    def _cast(self, data, pattern, origins, rotations):
         t0 = time.perf_counter()
-        n = len(directions)
+        n = pattern.n_rays
+        counts = pattern.counts
         o32 = np.repeat(origins.astype(np.float32), counts, axis=0)
-        d32 = np.ascontiguousarray(directions, dtype=np.float32)
-        best = np.repeat(max_range.astype(np.float32), counts)
+        d32 = np.empty((n, 3), dtype=np.float32)
+        for u in range(pattern.n_units):
+            a, b = pattern.offsets[u], pattern.offsets[u + 1]
+            np.matmul(pattern.local[a:b], rotations[u].T, out=d32[a:b], casting="same_kind")
+        best = np.repeat(pattern.max_range.astype(np.float32), counts)
         geom = np.full(n, -1, dtype=np.int32)
         timings = {}
+        t1 = time.perf_counter()
+        timings["rays"] = t1 - t0
 
         # Planes: analytic, one-sided (rays arriving against the normal), bounded where size > 0.
         for g in self.plane_geoms:
-            normal = data.geom_xmat[g].reshape(3, 3)[:, 2]
+            rot = data.geom_xmat[g].reshape(3, 3)
             centre = data.geom_xpos[g]
+            normal = rot[:, 2]
             denom = d32 @ normal.astype(np.float32)
-            height = np.float32(centre @ normal) - o32 @ normal.astype(np.float32)
+            height = np.repeat((centre @ normal - origins @ normal).astype(np.float32), counts)
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = np.where(denom < -1e-9, height / denom, np.inf)
-            size = self.model.geom_size[g]
-            if size[0] > 0 or size[1] > 0:
-                rot = data.geom_xmat[g].reshape(3, 3)
-                rel = o32 + np.where(np.isfinite(t), t, 0)[:, None] * d32 - centre
+                size = self.model.geom_size[g]
                 for axis in (0, 1):
-                    if size[axis] > 0:
-                        t = np.where(np.abs(rel @ rot[:, axis]) <= size[axis], t, np.inf)
+                    if size[axis] > 0:  # in-plane coordinate of the hit point along this plane axis
+                        along = rot[:, axis]
+                        start = np.repeat((origins @ along - centre @ along).astype(np.float32), counts)
+                        t = np.where(np.abs(start + t * (d32 @ along.astype(np.float32))) <= size[axis],
+                                     t, np.inf)
             closer = (t >= 0) & (t < best)
             best[closer] = t[closer]
             geom[closer] = g
-        t1 = time.perf_counter()
-        timings["planes"] = t1 - t0
+        t2 = time.perf_counter()
+        timings["planes"] = t2 - t1
 
         if self._static_scene is not None:
             res = self._static_scene.run(o32, d32, dists=best.copy(), output=1)
@@ -399,29 +446,30 @@ class EmbreeCaster(RayCaster):
             hit = prim >= 0
             best[hit] = res["tfar"][hit]
             geom[hit] = self._static_tri_geom[prim[hit]]
-        t2 = time.perf_counter()
-        timings["static"] = t2 - t1
+        t3 = time.perf_counter()
+        timings["static"] = t3 - t2
 
         timings["dynamic_cull"] = timings["dynamic_build"] = timings["dynamic_cast"] = 0.0
         timings["dynamic_rays"] = 0
         if self.dynamic_triangles:
-            self._cast_dynamic(data, origins, counts, max_range, o32, d32, best, geom, timings)
-        t3 = time.perf_counter()
+            self._cast_dynamic(data, pattern, origins, rotations, o32, d32, best, geom, timings)
+        t4 = time.perf_counter()
 
         if self.refine:
             self._refine_round(data, o32, d32, best, geom)
-        t4 = time.perf_counter()
-        timings["refine"] = t4 - t3
+        t5 = time.perf_counter()
+        timings["refine"] = t5 - t4
         best[geom < 0] = np.inf
         timings["total"] = time.perf_counter() - t0
         self.timings = timings
         return RayHits(best, geom)
 
-    def _candidate_rays(self, data, origins, counts, max_range, d32) -> np.ndarray:
-        """Indices of rays in chunks whose direction cone meets a moving tree's bounding sphere in range.
+    def _candidate_rays(self, data, pattern: RayPattern, origins, rotations) -> np.ndarray:
+        """Indices of rays in chunks whose cone meets a moving tree's bounding sphere within range.
 
-        Consecutive rays of a scan point in nearby directions, so each run of ``_CHUNK`` rays is bounded
-        by one cone; testing cones against trees' bounding spheres costs a few operations a ray.
+        A tree (a car, a pedestrian) subtends a cone of half-angle asin(R / distance) from a unit; a
+        chunk of rays (mean direction, spread) can meet it only if their axes are closer than the two
+        half-angles together. Chunk cones come rotated from the pattern, so this costs little per ray.
         """
         g = self.dynamic_geoms[self._cluster_order]
         centres = data.geom_xpos[g]
@@ -433,42 +481,34 @@ class EmbreeCaster(RayCaster):
         reach = np.linalg.norm(centres - cluster_centre[member], axis=1) + radius
         cluster_radius = np.maximum.reduceat(reach, starts) + 1e-3
         chosen = []
-        start = 0
-        for u in range(len(origins)):
-            k = int(counts[u])
+        for u in range(pattern.n_units):
+            a, b = int(pattern.offsets[u]), int(pattern.offsets[u + 1])
             w = cluster_centre - origins[u]
             dist = np.linalg.norm(w, axis=1)
-            near = dist - cluster_radius < max_range[u]
-            if k == 0 or not np.any(near):
-                start += k
+            near = dist - cluster_radius < pattern.max_range[u]
+            if not np.any(near):
                 continue
             if np.any(near & (dist <= cluster_radius)):
-                chosen.append(np.arange(start, start + k))
-                start += k
+                chosen.append(np.arange(a, b))
                 continue
-            d = d32[start:start + k]
-            chunk_start = np.arange(0, k, _CHUNK)
-            mean = np.add.reduceat(d, chunk_start, axis=0)
-            mean /= np.linalg.norm(mean, axis=1, keepdims=True)
-            chunk_len = np.diff(np.append(chunk_start, k))
-            spread = np.minimum.reduceat(np.einsum("ij,ij->i", d, np.repeat(mean, chunk_len, axis=0)),
-                                         chunk_start)
-            beta = np.arccos(np.clip(spread, -1.0, 1.0))
-            axis = w[near] / dist[near, None]
+            axis_local = (w[near] / dist[near, None]) @ rotations[u]  # tree directions in the unit frame
             alpha = np.arcsin(cluster_radius[near] / dist[near])
-            cos_gap = np.clip(mean.astype(np.float64) @ axis.T, -1.0, 1.0)  # (chunks, trees): small
-            meets = np.any(np.arccos(cos_gap) <= alpha[None, :] + beta[:, None] + 1e-4, axis=1)
+            ch = pattern.unit_chunks[u]
+            limit = np.minimum(alpha[None, :] + pattern.chunk_spread[ch, None], np.pi)
+            m = pattern.chunk_mean[ch]
+            cos_gap = (m[:, 0:1] * axis_local[:, 0] + m[:, 1:2] * axis_local[:, 1]
+                       + m[:, 2:3] * axis_local[:, 2])
+            meets = np.any(cos_gap >= np.cos(limit), axis=1)
             if np.any(meets):
-                chosen.append(start + np.flatnonzero(np.repeat(meets, chunk_len)))
-            start += k
+                chosen.append(_chunk_rays(pattern.chunk_start[ch[meets]], pattern.chunk_len[ch[meets]]))
         return np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
 
-    def _cast_dynamic(self, data, origins, counts, max_range, o32, d32, best, geom, timings) -> None:
+    def _cast_dynamic(self, data, pattern, origins, rotations, o32, d32, best, geom, timings) -> None:
         from embreex.mesh_construction import TriangleMesh
 
         t0 = time.perf_counter()
-        rays = self._candidate_rays(data, origins, counts, max_range, d32)
-        timings["dynamic_rays"] = int(len(rays))
+        rays = self._candidate_rays(data, pattern, origins, rotations)
+        timings["dynamic_rays"] = len(rays)
         tc = time.perf_counter()
         timings["dynamic_cull"] = tc - t0
         if not len(rays):
