@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import tempfile
 import time
@@ -16,12 +17,24 @@ import traceback
 from pathlib import Path
 from typing import Sequence
 
-from bench.harness import machine_info, markdown_table
+from bench.harness import machine_info, markdown_table, target
 
 #: section name -> (module, argv for a full run, argv for a quick run)
 SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "env": ("bench.bench_env", [], ["--steps", "20", "--repeats", "1", "--peer-seconds", "1"]),
+    "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
 }
+
+
+def _lidar_targets(res: dict) -> list[dict]:
+    emb = res["backends"]["embree"]
+    agree = res["agreement"]
+    return [target("six-unit scan, 10 cars + 6 pedestrians (ms)", emb["ms_per_scan_median"], "<=", res["target_ms"]),
+            target("hits within 1 cm of mj_multiRay (fraction)", agree["within_1cm_fraction"], ">=", 0.999)]
+
+
+#: sections whose JSON predates the common ``targets`` list: derive it here.
+DERIVED_TARGETS = {"lidar": _lidar_targets}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -31,8 +44,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", help="write the combined results here")
     p.add_argument("--only", nargs="*", choices=sorted(SECTIONS), help="run only these sections")
     p.add_argument("--quick", action="store_true", help="a seconds-long smoke run of each section")
+    p.add_argument("--cpu", type=int, default=0, help="pin the run to this core (the targets are per core)")
+    p.add_argument("--no-pin", action="store_true")
     a = p.parse_args(argv)
-    out = {"machine": machine_info(), "quick": a.quick, "sections": {}}
+    if not a.no_pin and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {a.cpu})
+    out = {"machine": machine_info(), "quick": a.quick, "pinned_cpu": None if a.no_pin else a.cpu, "sections": {}}
     targets = []
     for name in a.only or list(SECTIONS):
         module, full_args, quick_args = SECTIONS[name]
@@ -44,7 +61,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 mod = importlib.import_module(module)
                 rc = mod.main([*(quick_args if a.quick else full_args), "--json", str(path)])
                 res = json.loads(path.read_text()) if path.exists() else {}
-                res["status"] = "ok" if not rc else f"exit {rc}"
+                ok = rc is None or isinstance(rc, dict) or rc == 0
+                res["status"] = "ok" if ok and path.exists() else f"exit {rc!r}"
+                if "targets" not in res and name in DERIVED_TARGETS:
+                    res["targets"] = DERIVED_TARGETS[name](res)
             except Exception as e:  # a broken section is reported, the others still run
                 traceback.print_exc()
                 res = {"status": f"failed: {type(e).__name__}: {e}"}

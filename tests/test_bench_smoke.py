@@ -9,7 +9,7 @@ from bench import run_all
 
 def test_bench_quick_run_writes_json_with_targets(tmp_path):
     path = tmp_path / "bench.json"
-    assert run_all.main(["--quick", "--only", "env", "--json", str(path)]) == 0
+    assert run_all.main(["--quick", "--no-pin", "--only", "env", "lidar", "--json", str(path)]) == 0
     res = json.loads(path.read_text())
     env = res["sections"]["env"]
     assert env["status"] == "ok"
@@ -17,3 +17,4 @@ def test_bench_quick_run_writes_json_with_targets(tmp_path):
     assert all(r["overhead_ratio"] > 0 for r in env["tasks"])
     assert res["machine"]["cores"] >= 1 and res["targets"]
     assert any("MetaDrive" in p["peer"] for p in env["peers"])
+    assert res["sections"]["lidar"]["status"] == "ok"
