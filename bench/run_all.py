@@ -22,6 +22,7 @@ from bench.harness import machine_info, markdown_table, target
 #: section name -> (module, argv for a full run, argv for a quick run)
 SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "env": ("bench.bench_env", [], ["--steps", "20", "--repeats", "1", "--peer-seconds", "1"]),
+    "cameras": ("bench.bench_cameras", [], ["--quick"]),
     "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
 }
 

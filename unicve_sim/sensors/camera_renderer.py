@@ -1,39 +1,53 @@
 """All of the bus's cameras rendered off-screen in one pass: RGB, metric depth and semantic segmentation.
 
-On Mesa's llvmpipe (the CPU OpenGL this project renders with) a frame's cost is dominated by fixed
+On Mesa's llvmpipe (the CPU OpenGL this project renders with) a frame's cost is dominated by
 per-render and per-primitive work, not by pixels. Seven ``mujoco.Renderer`` calls a step pay that
 seven times over, each with its own synchronising read-back. This renderer instead keeps one GL
 context, one ``MjrContext`` and one off-screen framebuffer with a tile (viewport) per camera:
 
-1. ``mjv_updateScene`` once per step (static and dynamic geoms only, no decor),
-2. per camera only ``mjv_updateCamera`` (the cheap part that moves the eye), the camera's own
-   near/far clip planes written into the scene's GL camera, and ``mjr_render`` into its tile,
-3. one ``mjr_readPixels`` of the used part of the framebuffer, then numpy slicing.
+1. ``mjv_updateScene`` once per step (static and dynamic geoms only, no decor);
+2. per camera only ``mjv_updateCamera`` (moves the eye), the camera's own near/far clip planes
+   written into the scene's GL camera, the headlight re-placed at the eye (``mjv_makeLights``), the
+   geoms outside this camera's frustum skipped (mjr_render has no culling of its own, and each camera
+   sees a fraction of the town), and ``mjr_render`` into the camera's tile;
+3. one ``mjr_readPixels`` of the used part of the framebuffer per pass, then numpy slicing.
 
 Its ``MjrContext`` is built from a private copy of the model with sensor-grade settings: no shadows,
 no multisampling, coarse tessellation (box faces as one quad instead of 4x4, 12 slices for round
-geoms) and a coarse render grid on planes (a plane's third size is only a render grid spacing, and a
-0.1 m grid on a 400 m ground is tens of thousands of quads per view). Reflections, skybox, fog and
-haze are off; hidden groups (4 collision proxies, 5 debug) and all sites are never drawn. The physics
-model itself is not modified.
+geoms) and planes drawn as a few large quads (MuJoCo draws an infinite plane as a 200 x 200 grid, and
+a finite one at its third size as grid spacing: ~2 ms a view). Reflections, skybox, fog and haze are
+off; hidden groups (4 collision proxies, 5 debug) and all sites are never drawn. The physics model
+itself is not modified. A tile equals what ``mujoco.Renderer`` renders for that camera with the same
+settings (the tests check it), culling changes no pixel.
 
-Depth comes from the same pass as RGB when both are asked for, and is linearised with each camera's
-own ``znear``/``zfar`` (MuJoCo renders reverse-Z). Segmentation is a flat-colour pass whose colours are
-MuJoCo segment ids, mapped to geom ids and then to ``unicve_sim.constants.Semantic`` classes.
+Depth comes from the same pass as RGB when both are asked for (otherwise from the flat segmentation
+pass) and is linearised with each camera's own ``znear``/``zfar`` (MuJoCo renders reverse-Z);
+semi-transparent geoms (0 < alpha < 1) write no depth in the lit pass, so only they can read
+differently between the two. Segmentation is a flat-colour pass whose colours are MuJoCo segment ids,
+mapped to geom ids and then to ``unicve_sim.constants.Semantic`` classes; fully transparent geoms
+(alpha 0, e.g. a collision hull left in a visible group) label nothing.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
-from typing import Any, Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, Self
 
 import mujoco
 import numpy as np
 
-from unicve_sim.constants import (CONTROL_TIMESTEP, GROUP_DEBUG, GROUP_PROXY, PHYSICS_TIMESTEP, Semantic,
-                                  semantic_of_geom_name)
+from unicve_sim.constants import (
+    CONTROL_TIMESTEP,
+    GROUP_DEBUG,
+    GROUP_PROXY,
+    PHYSICS_TIMESTEP,
+    Semantic,
+    semantic_of_geom_name,
+)
 from unicve_sim.sensors.cameras import CameraSpec, resolve_camera_id, validate_rig
 
 #: What a camera can produce: uint8 (H, W, 3) colour; float32 (H, W) metres along the optical axis;
@@ -115,7 +129,7 @@ def _data_of(obj: Any) -> mujoco.MjData:
 def _pack_tiles(sizes: Sequence[tuple[int, int]]) -> tuple[list[tuple[int, int]], int, int]:
     """Shelf-pack (w, h) tiles into a roughly square buffer; returns (left, bottom) per tile and size."""
     area = sum(w * h for w, h in sizes)
-    row_limit = max(max(w for w, _ in sizes), int(math.ceil(math.sqrt(area))))
+    row_limit = max(max(w for w, _ in sizes), math.ceil(math.sqrt(area)))
     places, x, y, shelf_h, buf_w = [], 0, 0, 0, 0
     for w, h in sizes:
         if x > 0 and x + w > row_limit:
@@ -166,6 +180,7 @@ class CameraRenderer:
         self._modes = modes
         self._quality = quality
         self._frustum_culling = bool(frustum_culling)
+        self._headlight = bool(model.vis.headlight.active)
 
         ids = []
         for spec in self._rig:
@@ -297,10 +312,12 @@ class CameraRenderer:
                 self._draw(data, names)
             finally:
                 self._set_pass(segment=False)
+            labels = bool(want & {"segmentation", "geom_id"})
             depth = self._depth[:used_h] if ("depth" in want and not depth_done) else None
-            mujoco.mjr_readPixels(self._ids[:used_h], depth, read_rect, self._mjr_context)
+            ids = self._ids[:used_h] if labels else None
+            mujoco.mjr_readPixels(ids, depth, read_rect, self._mjr_context)
             depth_done = depth_done or depth is not None
-            for n in names:
+            for n in names if labels else ():
                 tile = self._tile_of(self._ids, n).astype(np.int32)
                 segid = tile[..., 0] | (tile[..., 1] << 8) | (tile[..., 2] << 16)
                 geom = seg_to_geom.take(segid, mode="raise")
@@ -356,6 +373,9 @@ class CameraRenderer:
                     glcam.frustum_width *= scale
                     glcam.frustum_near = spec.znear
                     glcam.frustum_far = spec.zfar
+                if self._headlight:
+                    # The headlight rides with the eye: re-place it for this view.
+                    mujoco.mjv_makeLights(self._model, data, scn)
                 if culling:
                     visible = _in_frustum(scn.camera[0], tile.width / tile.height, centres, radius)
                     for i in np.flatnonzero(visible != shown):
@@ -398,17 +418,16 @@ class CameraRenderer:
             self._gl_context.free()
             self._gl_context = None
 
-    def __enter__(self) -> "CameraRenderer":
+    def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        # At interpreter shutdown GL may already be torn down; nothing is left to free then.
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown may have torn GL down already
-            pass
 
 
 def _in_frustum(glcam: Any, aspect: float, centres: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -441,9 +460,9 @@ def _linear_depth(window_depth: np.ndarray, znear: float, zfar: float) -> np.nda
     MuJoCo's projection maps eye depth z to w = n (f - z) / (z (f - n)); inverted, z = f n / (w (f - n) + n).
     Pixels where nothing was hit keep w = 0 and read ``zfar``.
     """
-    w = window_depth.astype(np.float64)
-    z = (zfar * znear) / (w * (zfar - znear) + znear)
-    return z.astype(np.float32)
+    # float32 throughout: the buffer itself is float32 and every term is positive (no cancellation).
+    w = np.asarray(window_depth, dtype=np.float32)
+    return np.float32(zfar * znear) / (w * np.float32(zfar - znear) + np.float32(znear))
 
 
 # ------------------------------------------------------------------------------ composer observables
@@ -531,11 +550,11 @@ def camera_observables(cache: CameraFrameCache, *, physics_timestep: float = PHY
     if not (physics_timestep > 0 and control_timestep >= physics_timestep):
         raise ValueError(f"need 0 < physics_timestep <= control_timestep, got {physics_timestep!r}, "
                          f"{control_timestep!r}")
-    steps_per_control = int(round(control_timestep / physics_timestep))
+    steps_per_control = round(control_timestep / physics_timestep)
     out: dict[str, Any] = {}
     for spec in cache.rig:
         period_steps = (1.0 / spec.rate_hz) / physics_timestep
-        interval = int(round(period_steps))
+        interval = round(period_steps)
         if interval < 1 or abs(period_steps - interval) > 1e-6:
             raise ValueError(f"camera {spec.name!r} rate {spec.rate_hz} Hz is not a whole number of "
                              f"{physics_timestep} s physics steps")

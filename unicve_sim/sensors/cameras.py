@@ -10,22 +10,25 @@ pixel ``(row, col)`` centred on integer coordinates ``(v, u) = (row, col)``, so 
 frustum has its principal point at ``((W - 1) / 2, (H - 1) / 2)`` and ``fx = fy = (H / 2) /
 tan(fovy / 2)`` (MuJoCo's pixels are square: the horizontal field of view follows from the aspect).
 The camera frame used by the extrinsics is the optical one (x right, y down, z forward); MuJoCo's
-own camera frame (x right, y up, looking along -z) differs from it by a flip of y and z.
+own camera frame (x right, y up, looking along -z) differs from it by a flip of y and z. The matrix
+algebra (K, projection, image bounds) is ``unicve_sim.sensors.pinhole``'s; this module adds the rig.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
+
+from unicve_sim.sensors import pinhole
 
 #: The left, centre and right views the pedestrian recogniser reads, in that order.
 PEDESTRIAN_VIEWS: tuple[str, str, str] = ("front_left", "front_wide", "front_right")
 
-#: MuJoCo camera axes (x right, y up, z back) expressed in the optical frame (x right, y down, z fwd).
-_MJ_TO_OPTICAL = np.diag([1.0, -1.0, -1.0])
+_MJ_TO_OPTICAL = pinhole.MJ_TO_OPTICAL
 
 
 def _finite(name: str, value: Any) -> float:
@@ -97,7 +100,7 @@ class CameraSpec:
         half = math.atan(math.tan(math.radians(self.fovy_deg) / 2.0) * self.width / self.height)
         return math.degrees(2.0 * half)
 
-    def replace(self, **changes: Any) -> "CameraSpec":
+    def replace(self, **changes: Any) -> CameraSpec:
         return dataclasses.replace(self, **changes)
 
 
@@ -113,15 +116,11 @@ class CameraIntrinsics:
     height: int
 
     @classmethod
-    def from_fovy(cls, fovy_deg: float, width: int, height: int) -> "CameraIntrinsics":
-        """The intrinsics MuJoCo's renderer realises for a camera given only ``fovy``."""
-        if not 0.0 < float(fovy_deg) < 180.0:
-            raise ValueError(f"fovy_deg must be in (0, 180), got {fovy_deg!r}")
-        if width <= 0 or height <= 0:
-            raise ValueError(f"image size must be positive, got {width!r} x {height!r}")
-        f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
-        return cls(fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=int(width),
-                   height=int(height))
+    def from_fovy(cls, fovy_deg: float, width: int, height: int) -> CameraIntrinsics:
+        """The intrinsics MuJoCo's renderer realises for a camera given only ``fovy`` (pinhole.py's K)."""
+        k = pinhole.intrinsic_matrix(fovy_deg, width, height)
+        return cls(fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]),
+                   width=int(width), height=int(height))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -200,26 +199,16 @@ class Projection:
 
 
 def project_points(k: CameraIntrinsics, camera_from_world: np.ndarray, points: np.ndarray) -> Projection:
-    """Project (N, 3) points (any frame ``camera_from_world`` takes) into pixels."""
+    """Project (N, 3) points (any frame ``camera_from_world`` takes) into pixels (via pinhole.py)."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim == 1:
         pts = pts[None, :]
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {np.shape(points)}")
-    t = np.asarray(camera_from_world, dtype=float)
-    if t.shape != (4, 4):
-        raise ValueError(f"camera_from_world must be 4x4, got shape {t.shape}")
-    pc = pts @ t[:3, :3].T + t[:3, 3]
-    z = pc[:, 2]
-    in_front = z > 1e-9
-    uv = np.full((len(pts), 2), np.nan)
-    zf = z[in_front]
-    uv[in_front, 0] = k.fx * pc[in_front, 0] / zf + k.cx
-    uv[in_front, 1] = k.fy * pc[in_front, 1] / zf + k.cy
-    inside = np.zeros(len(pts), dtype=bool)
-    inside[in_front] = ((uv[in_front, 0] >= -0.5) & (uv[in_front, 0] <= k.width - 0.5)
-                        & (uv[in_front, 1] >= -0.5) & (uv[in_front, 1] <= k.height - 0.5))
-    return Projection(uv=uv, depth=z, in_front=in_front, in_image=inside)
+    r, t = pinhole.extrinsics_from_transform(camera_from_world)
+    uv, depth, in_front = pinhole.project_points(pts, k.matrix, r, t)
+    return Projection(uv=uv, depth=depth, in_front=in_front,
+                      in_image=pinhole.in_image(uv, k.width, k.height) & in_front)
 
 
 def default_camera_rig(width: int = 320, height: int = 240, rate_hz: float = 10.0) -> tuple[CameraSpec, ...]:
@@ -229,7 +218,7 @@ def default_camera_rig(width: int = 320, height: int = 240, rate_hz: float = 10.
     and front-right views overlap the wide front view by ~30 degrees each, so together the three
     pedestrian views cover ~165 degrees ahead.
     """
-    common = dict(width=width, height=height, rate_hz=rate_hz)
+    common = {"width": width, "height": height, "rate_hz": rate_hz}
     return (
         CameraSpec("front_wide", (5.55, 0.0, 2.35), yaw_deg=0.0, pitch_deg=-8.0, fovy_deg=50.0,
                    znear=0.05, zfar=300.0, **common),
