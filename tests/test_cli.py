@@ -62,3 +62,22 @@ def test_vehicle_report_json(tmp_path):
     rep = json.loads(path.read_text())
     assert 4.0 <= rep["braking_mean_decel_mps2"] <= 9.0
     assert abs(rep["turn_radius_3mps_m"] / rep["kinematic_turn_radius_m"] - 1) < 0.15
+
+
+def test_plot_draws_profiles_of_a_run(tmp_path):
+    import tasks
+    from agents.drivers import PurePursuitDriver
+    from unicve_sim.io import atomic_write_json
+    from unicve_sim.runner import run_episode
+
+    rec = run_episode(tasks.load("free_drive", seed=0), PurePursuitDriver(), max_steps=30).record.to_dict()
+    rec["meta"] = {**rec["meta"], "phases": [[1.0, "start"]]}
+    run_json = tmp_path / "run.json"
+    atomic_write_json(run_json, {"episodes": [rec]})
+    png = tmp_path / "p.png"
+    assert main(["plot", str(run_json), "--out", str(png)]) == 0
+    import imageio.v2 as imageio
+
+    img = imageio.imread(png)
+    assert img.shape[0] > 200 and img.std() > 10
+    assert main(["plot", str(run_json), "--index", "3"]) == 2  # clear error, no traceback

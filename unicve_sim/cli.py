@@ -56,7 +56,7 @@ def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None
         if video is not None and k == 0:
             vpath = video
         run = run_episode(env, drv, video=vpath, meta={"seed": seed, "episode": k, "driver": driver},
-                          video_config=_video_config(layout), max_steps=max_steps)
+                          video_config=_video_config(layout, seed), max_steps=max_steps)
         runs.append(run)
         r = run.record.result
         bar.set_postfix(DS=f"{r.driving_score:.1f}", RC=f"{r.route_completion:.1f}")
@@ -64,12 +64,19 @@ def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None
     return runs, summary
 
 
-def _video_config(layout: str):
+VIDEO_LAYOUTS = ("chase", "mosaic")
+
+
+def _video_config(layout: str, seed: int = 0):
     from unicve_sim.render.video import VideoConfig
 
     if layout == "chase":
         return VideoConfig()
-    raise ValueError(f"unknown video layout {layout!r}; valid: chase")
+    if layout == "mosaic":
+        from unicve_sim.render.mosaic import MosaicConfig
+
+        return MosaicConfig(seed=seed)
+    raise ValueError(f"unknown video layout {layout!r}; valid: {', '.join(VIDEO_LAYOUTS)}")
 
 
 def _episode_rows(runs) -> list[dict]:
@@ -148,6 +155,36 @@ def cmd_vehicle_report(args) -> int:
     return 0
 
 
+# -- view -------------------------------------------------------------------------------------------------
+def _view_arguments(s) -> None:
+    from unicve_sim.render.meshcat_view import add_view_arguments
+
+    add_view_arguments(s)
+
+
+def cmd_view(args) -> int:
+    from unicve_sim.render.meshcat_view import main_view
+
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.html_lidar_every < 0:
+        raise ValueError(f"--html-lidar-every must be >= 0, got {args.html_lidar_every}")
+    if args.no_live and not args.html:
+        raise ValueError("--no-live needs --html (there would be nothing to show)")
+    return main_view(args)
+
+
+# -- plot -------------------------------------------------------------------------------------------------
+def cmd_plot(args) -> int:
+    from unicve_sim.render.plots import load_episode, plot_episode
+
+    rec = load_episode(args.episode, args.index)
+    out = args.out or str(Path(args.episode).with_suffix(".png"))
+    plot_episode(rec, out, kinds=args.panels)
+    print(f"wrote {out}")
+    return 0
+
+
 # -- delegated subcommands (modules that own their own argument parsing) ------------------------------------
 def _delegate(module: str, func: str = "main") -> Callable:
     def run(args) -> int:
@@ -170,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=1)
     s.add_argument("--json", help="write per-episode metrics and the summary here")
     s.add_argument("--video", help="write an mp4 of the first episode here")
-    s.add_argument("--layout", default="chase", help="video layout: chase")
+    s.add_argument("--layout", default="chase", choices=VIDEO_LAYOUTS,
+                   help="video layout: chase (one chase camera) or mosaic (seven cameras, BEV with LiDAR, HUD)")
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=cmd_run)
 
@@ -185,6 +223,17 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")
     s.add_argument("--json")
     s.set_defaults(func=cmd_vehicle_report)
+
+    s = sub.add_parser("view", help="live meshcat view of an episode (127.0.0.1) and/or an HTML replay")
+    _view_arguments(s)
+    s.set_defaults(func=cmd_view)
+
+    s = sub.add_parser("plot", help="draw an episode's interaction profiles (the paper's Fig. 5 curves)")
+    s.add_argument("episode", help="an episode JSON, or a `run --json` file")
+    s.add_argument("--index", type=int, default=0, help="which episode of a run file")
+    s.add_argument("--out", help="image path (default: beside the JSON, .png)")
+    s.add_argument("--panels", nargs="*", help="narrow_road lane_change left_turn crosswalk speed")
+    s.set_defaults(func=cmd_plot)
 
     for name, module, help_ in DELEGATED:
         s = sub.add_parser(name, help=help_, add_help=False)
