@@ -48,9 +48,30 @@ CENTER = 20
 BONES: tuple[tuple[int, int], ...] = tuple(
     (i - 1, j - 1)
     for i, j in (
-        (1, 2), (2, 21), (3, 21), (4, 3), (5, 21), (6, 5), (7, 6), (8, 7), (9, 21), (10, 9),
-        (11, 10), (12, 11), (13, 1), (14, 13), (15, 14), (16, 15), (17, 1), (18, 17), (19, 18),
-        (20, 19), (22, 23), (23, 8), (24, 25), (25, 12),
+        (1, 2),
+        (2, 21),
+        (3, 21),
+        (4, 3),
+        (5, 21),
+        (6, 5),
+        (7, 6),
+        (8, 7),
+        (9, 21),
+        (10, 9),
+        (11, 10),
+        (12, 11),
+        (13, 1),
+        (14, 13),
+        (15, 14),
+        (16, 15),
+        (17, 1),
+        (18, 17),
+        (19, 18),
+        (20, 19),
+        (22, 23),
+        (23, 8),
+        (24, 25),
+        (25, 12),
     )
 )
 
@@ -70,9 +91,7 @@ PARTS: dict[str, tuple[int, ...]] = {
 
 #: left/right mirror: joint j of a mirrored skeleton is joint FLIP[j] of the original.
 FLIP: tuple[int, ...] = tuple(
-    JOINT_INDEX[
-        name.replace("_left", "_tmp").replace("_right", "_left").replace("_tmp", "_right")
-    ]
+    JOINT_INDEX[name.replace("_left", "_tmp").replace("_right", "_left").replace("_tmp", "_right")]
     for name in JOINT_NAMES
 )
 

@@ -41,28 +41,57 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 ACTUATED_JOINTS: tuple[str, ...] = (
-    "spine_flex", "spine_lat", "spine_twist",
-    "neck_yaw", "neck_pitch",
-    "shoulder_flex_l", "shoulder_abd_l", "shoulder_rot_l", "elbow_l", "forearm_rot_l", "wrist_l",
-    "shoulder_flex_r", "shoulder_abd_r", "shoulder_rot_r", "elbow_r", "forearm_rot_r", "wrist_r",
-    "hip_flex_l", "hip_abd_l", "knee_l", "ankle_l",
-    "hip_flex_r", "hip_abd_r", "knee_r", "ankle_r",
+    "spine_flex",
+    "spine_lat",
+    "spine_twist",
+    "neck_yaw",
+    "neck_pitch",
+    "shoulder_flex_l",
+    "shoulder_abd_l",
+    "shoulder_rot_l",
+    "elbow_l",
+    "forearm_rot_l",
+    "wrist_l",
+    "shoulder_flex_r",
+    "shoulder_abd_r",
+    "shoulder_rot_r",
+    "elbow_r",
+    "forearm_rot_r",
+    "wrist_r",
+    "hip_flex_l",
+    "hip_abd_l",
+    "knee_l",
+    "ankle_l",
+    "hip_flex_r",
+    "hip_abd_r",
+    "knee_r",
+    "ankle_r",
 )
 N_ACTUATED = len(ACTUATED_JOINTS)
 J: dict[str, int] = {name: i for i, name in enumerate(ACTUATED_JOINTS)}
 
 #: joint limits (rad) of each actuated joint; motions stay inside them by construction.
 JOINT_RANGE: dict[str, tuple[float, float]] = {
-    "spine_flex": (-0.4, 0.8), "spine_lat": (-0.4, 0.4), "spine_twist": (-0.6, 0.6),
-    "neck_yaw": (-1.4, 1.4), "neck_pitch": (-0.6, 0.8),
-    "shoulder_flex": (-1.0, 3.1), "shoulder_abd": (-0.3, 2.4), "shoulder_rot": (-1.6, 1.6),
-    "elbow": (0.0, 2.6), "forearm_rot": (-1.8, 1.8), "wrist": (-1.3, 1.3),
-    "hip_flex": (-0.7, 1.9), "hip_abd": (-0.4, 0.8), "knee": (0.0, 2.5), "ankle": (-0.9, 0.6),
+    "spine_flex": (-0.4, 0.8),
+    "spine_lat": (-0.4, 0.4),
+    "spine_twist": (-0.6, 0.6),
+    "neck_yaw": (-1.4, 1.4),
+    "neck_pitch": (-0.6, 0.8),
+    "shoulder_flex": (-1.0, 3.1),
+    "shoulder_abd": (-0.3, 2.4),
+    "shoulder_rot": (-1.6, 1.6),
+    "elbow": (0.0, 2.6),
+    "forearm_rot": (-1.8, 1.8),
+    "wrist": (-1.3, 1.3),
+    "hip_flex": (-0.7, 1.9),
+    "hip_abd": (-0.4, 0.8),
+    "knee": (0.0, 2.5),
+    "ankle": (-0.9, 0.6),
 }
 
 
@@ -70,6 +99,10 @@ def joint_range(name: str) -> tuple[float, float]:
     """Limits of an actuated joint (the side suffix is dropped)."""
     base = name[:-2] if name.endswith(("_l", "_r")) else name
     return JOINT_RANGE[base]
+
+
+LIMIT_LO = np.array([joint_range(n)[0] for n in ACTUATED_JOINTS])
+LIMIT_HI = np.array([joint_range(n)[1] for n in ACTUATED_JOINTS])
 
 
 class Behaviour(enum.IntEnum):
@@ -86,6 +119,30 @@ class Behaviour(enum.IntEnum):
 
 
 LOCOMOTION = frozenset({Behaviour.WALK, Behaviour.CROSS_WALK, Behaviour.RUN_CROSS})
+
+#: one-line definition of each class, as performed by this library (also written into the dataset).
+CLASS_DEFINITIONS: dict[Behaviour, str] = {
+    Behaviour.WALK: "walking along the sidewalk at 0.9-1.6 m/s, counter-phase arm swing, gaze ahead",
+    Behaviour.STAND: "standing still, arms hanging; postural sway, weight shifts, small head motions",
+    Behaviour.LOOK_AROUND: (
+        "standing, turning head (up to ~75 deg) and upper trunk to scan, holding each gaze"
+    ),
+    Behaviour.WAVE_HAIL: (
+        "standing, one arm raised above the head, palm to the front, waved side to side "
+        "(1.3-2.4 Hz): hailing the bus"
+    ),
+    Behaviour.WAVE_YIELD: (
+        "standing, one or both arms stretched forward at shoulder height, palm to the vehicle "
+        "and fingers up, pumped up and down (1.0-2.0 Hz): asking it to stop and yield"
+    ),
+    Behaviour.CROSS_WALK: "walking across the road at 1.0-1.7 m/s, turning the head to check traffic",
+    Behaviour.RUN_CROSS: (
+        "running or hurrying across at 2.2-4.0 m/s, forward lean, bent elbows, quick glances"
+    ),
+    Behaviour.PHONE: (
+        "standing, one forearm raised with the phone in front of the chest (head bowed) or at the ear"
+    ),
+}
 
 
 # ----------------------------------------------------------------------------------------------- body
@@ -120,14 +177,37 @@ class BodyProportions:
     heel: float = 0.07  # heel behind the ankle
     toe: float = 0.195  # toe tip ahead of the ankle
 
-    _FRACTIONS = dict(
-        ankle_height=0.039, shank=0.246, thigh=0.245, hip_drop=0.02, torso_lower=0.13, torso_upper=0.13,
-        neck=0.04, head=0.075, head_top=0.075, hip_half_width=0.05, shoulder_half_width=0.108,
-        shoulder_drop=0.026, upper_arm=0.172, forearm=0.146, hand=0.046, hand_tip=0.106, heel=0.04,
+    _FRACTIONS: ClassVar[dict[str, float]] = dict(  # noqa: C408
+        ankle_height=0.039,
+        shank=0.246,
+        thigh=0.245,
+        hip_drop=0.02,
+        torso_lower=0.13,
+        torso_upper=0.13,
+        neck=0.04,
+        head=0.075,
+        head_top=0.075,
+        hip_half_width=0.05,
+        shoulder_half_width=0.108,
+        shoulder_drop=0.026,
+        upper_arm=0.172,
+        forearm=0.146,
+        hand=0.046,
+        hand_tip=0.106,
+        heel=0.04,
         toe=0.112,
     )
-    _VERTICAL = ("ankle_height", "shank", "thigh", "hip_drop", "torso_lower", "torso_upper", "neck", "head",
-                 "head_top")
+    _VERTICAL: ClassVar[tuple[str, ...]] = (
+        "ankle_height",
+        "shank",
+        "thigh",
+        "hip_drop",
+        "torso_lower",
+        "torso_upper",
+        "neck",
+        "head",
+        "head_top",
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -139,11 +219,13 @@ class BodyProportions:
         stature = sum(getattr(self, k) for k in self._VERTICAL)
         if abs(stature - self.height) > 0.02 * self.height:
             raise ValueError(
-                f"BodyProportions segments add up to {stature:.3f} m, not height={self.height!r}")
+                f"BodyProportions segments add up to {stature:.3f} m, not height={self.height!r}"
+            )
 
     @classmethod
-    def from_height(cls, height: float, mass: float | None = None, jitter: np.ndarray | None = None
-                    ) -> "BodyProportions":
+    def from_height(
+        cls, height: float, mass: float | None = None, jitter: np.ndarray | None = None
+    ) -> BodyProportions:
         """Proportions of a body of ``height`` m from the anthropometric fractions.
 
         ``jitter`` (one factor per fraction, in ``_FRACTIONS`` order) varies the proportions; the
@@ -164,12 +246,17 @@ class BodyProportions:
         if not (math.isfinite(mass) and 30.0 <= mass <= 200.0):
             raise ValueError(f"mass must be in [30, 200] kg, got {mass!r}")
         bmi = mass / (height * height)
-        return cls(height=float(height), mass=float(mass), girth=float(math.sqrt(bmi / 22.0)),
-                   **{k: float(v) for k, v in lengths.items()})
+        return cls(
+            height=float(height),
+            mass=float(mass),
+            girth=float(math.sqrt(bmi / 22.0)),
+            **{k: float(v) for k, v in lengths.items()},
+        )
 
     @classmethod
-    def sample(cls, rng: np.random.Generator, height_range: tuple[float, float] = (1.6, 1.9)
-               ) -> "BodyProportions":
+    def sample(
+        cls, rng: np.random.Generator, height_range: tuple[float, float] = (1.6, 1.9)
+    ) -> BodyProportions:
         """A random adult: height uniform in ``height_range``, BMI in [19, 29], proportions +-4 %."""
         lo, hi = height_range
         if not (1.2 <= lo <= hi <= 2.2):
@@ -217,15 +304,19 @@ class Style:
         object.__setattr__(self, "posture", posture)
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> "Style":
+    def sample(cls, rng: np.random.Generator) -> Style:
         posture = rng.normal(0.0, 0.035, size=N_ACTUATED).clip(-0.1, 0.1)
         posture[J["spine_flex"]] = rng.uniform(-0.03, 0.10)  # some stoop
         posture[J["neck_pitch"]] = rng.uniform(-0.08, 0.15)
         for s in ("l", "r"):  # posture noise must not bend the straight limbs backwards
             posture[J[f"elbow_{s}"]] = abs(posture[J[f"elbow_{s}"]])
             posture[J[f"knee_{s}"]] = abs(posture[J[f"knee_{s}"]]) * 0.5
-        return cls(tempo=float(rng.uniform(0.88, 1.12)), amplitude=float(rng.uniform(0.8, 1.2)),
-                   handedness=1 if rng.random() < 0.85 else -1, posture=tuple(posture.tolist()))
+        return cls(
+            tempo=float(rng.uniform(0.88, 1.12)),
+            amplitude=float(rng.uniform(0.8, 1.2)),
+            handedness=1 if rng.random() < 0.85 else -1,
+            posture=tuple(posture.tolist()),
+        )
 
 
 # --------------------------------------------------------------------------------------------- params
@@ -278,13 +369,21 @@ class MotionParams:
             raise ValueError(f"MotionParams.seed must be a non-negative int, got {self.seed!r}")
 
     @classmethod
-    def sample(cls, behaviour: Behaviour, rng: np.random.Generator, style: Style | None = None,
-               onset_range: tuple[float, float] = (0.0, 0.0)) -> "MotionParams":
+    def sample(
+        cls,
+        behaviour: Behaviour,
+        rng: np.random.Generator,
+        style: Style | None = None,
+        onset_range: tuple[float, float] = (0.0, 0.0),
+    ) -> MotionParams:
         """Random parameters for ``behaviour`` performed in ``style`` (onset uniform in ``onset_range``)."""
         behaviour = Behaviour(behaviour)
         style = style or Style()
-        speed_range = {Behaviour.WALK: (0.9, 1.6), Behaviour.CROSS_WALK: (1.0, 1.7),
-                       Behaviour.RUN_CROSS: (2.2, 4.0)}.get(behaviour, (0.0, 0.0))
+        speed_range = {
+            Behaviour.WALK: (0.9, 1.6),
+            Behaviour.CROSS_WALK: (1.0, 1.7),
+            Behaviour.RUN_CROSS: (2.2, 4.0),
+        }.get(behaviour, (0.0, 0.0))
         hand = style.handedness if rng.random() < 0.85 else -style.handedness
         variant = int(rng.random() < (0.3 if behaviour == Behaviour.WAVE_YIELD else 0.5))
         return cls(
@@ -359,8 +458,9 @@ def _as_times(t: Any) -> np.ndarray:
 class Motion:
     """One behaviour performed with given parameters and style: ``pose(t, body)`` is its trajectory."""
 
-    def __init__(self, behaviour: Behaviour | int, params: MotionParams | None = None,
-                 style: Style | None = None) -> None:
+    def __init__(
+        self, behaviour: Behaviour | int, params: MotionParams | None = None, style: Style | None = None
+    ) -> None:
         try:
             self.behaviour = Behaviour(behaviour)
         except ValueError:
@@ -441,22 +541,28 @@ class Motion:
             freq = p.tempo * (0.55 + 0.28 * max(v, 0.3))
         stride = max(v, 0.05) / freq
         leg = body.leg_length
-        amp_hip = math.asin(min(stride / (4.0 * leg), math.sin(0.7)))
+        if running:  # a flight phase covers part of the stride: the legs swing less than the stride implies
+            amp_hip = min(0.25 + 0.05 * v, 0.48)
+        else:  # stance foot roughly still: half a stride of hip sweep per step
+            amp_hip = math.asin(min(stride / (4.0 * leg), math.sin(0.5)))
         phi_l = direction * self._cycles(t, freq)
         phi_r = phi_l + math.pi
         a = p.amplitude
         if running:
-            k_swing, k_stance, hip_bias, lean = 1.75, 0.55, 0.25, 0.20
-            arm_swing, arm_bias, elbow0, elbow_amp, abd = 0.55 * a, 0.15, 1.45, 0.25, 0.15
+            k_swing, k_stance, hip_bias, lean = 1.75, 0.5, 0.25, 0.20
+            arm_swing, arm_bias, elbow0, elbow_amp, abd = 0.5 * a, -0.05, 1.25, 0.3, 0.15
         else:
             k_swing, k_stance, hip_bias, lean = 1.05, 0.25, 0.10, 0.04
             arm_swing = a * (0.18 + 0.15 * min(v, 1.8))
             arm_bias, elbow0, elbow_amp, abd = 0.03, 0.18, 0.22, 0.10
         for side, phi, other in (("l", phi_l, phi_r), ("r", phi_r, phi_l)):
-            hip = hip_bias * amp_hip / 0.35 + amp_hip * np.sin(phi)
-            knee = 0.06 + k_swing * _bump(phi, -0.3 * math.pi, 2.2) + k_stance * _bump(phi, 0.8 * math.pi, 3.0)
-            toe_pitch = (-0.38 if running else -0.28) * _bump(phi, -0.58 * math.pi, 5.0) \
-                + 0.18 * _bump(phi, 0.1 * math.pi, 2.0)
+            hip = hip_bias + amp_hip * np.sin(phi)
+            knee = (
+                0.06 + k_swing * _bump(phi, -0.3 * math.pi, 2.2) + k_stance * _bump(phi, 0.8 * math.pi, 3.0)
+            )
+            toe_pitch = (-0.38 if running else -0.28) * _bump(phi, -0.58 * math.pi, 5.0) + 0.18 * _bump(
+                phi, 0.1 * math.pi, 2.0
+            )
             q[..., J[f"hip_flex_{side}"]] += hip
             q[..., J[f"knee_{side}"]] += knee
             q[..., J[f"ankle_{side}"]] += knee - hip + toe_pitch
@@ -494,33 +600,34 @@ class Motion:
         rpy[..., 0] += -0.02 * shift
 
     def _gaze_schedule(self, rng: np.random.Generator):
-        """Keyframes of where the head looks (look-around and traffic checks)."""
+        """Keyframes of where the head looks (look-around and traffic checks), for the first ~2 minutes.
+
+        After the last keyframe the last gaze is held.
+        """
         p = self.params
-        times = [-60.0, -0.5]
-        yaw = [0.0, 0.0]
-        pitch = [0.0, 0.0]
-        t = float(rng.uniform(-0.5, 0.5))
-        side = p.look_side
-        while t < 120.0:
-            if self.behaviour == Behaviour.LOOK_AROUND:
-                yaw.append(float(rng.uniform(0.35, 1.3)) * side * (1 if rng.random() < 0.8 else -1))
-                pitch.append(float(rng.uniform(-0.15, 0.25)))
-                dwell = rng.uniform(0.9, 1.8)
-            else:  # traffic checks while crossing: left, ahead, right, ahead ...
-                if len(yaw) % 2 == 0:
-                    yaw.append(float(rng.uniform(0.75, 1.25)) * side)
-                    side = -side if rng.random() < 0.8 else side
-                else:
-                    yaw.append(float(rng.uniform(-0.1, 0.1)))
-                pitch.append(float(rng.uniform(0.0, 0.15)))
-                dwell = rng.uniform(0.6, 1.3)
-            times.append(t)
-            t += float(dwell)
-            side = -side if self.behaviour == Behaviour.LOOK_AROUND and rng.random() < 0.7 else side
-        times.append(1e7)
-        yaw.append(yaw[-1])
-        pitch.append(pitch[-1])
-        return np.array(times), np.array(yaw), np.array(pitch)
+        n = 120
+        if self.behaviour == Behaviour.LOOK_AROUND:
+            dwell = rng.uniform(0.9, 1.8, size=n)
+            # turn to a side, mostly alternating, sometimes twice the same way
+            switch = rng.random(n) < 0.7
+            side = p.look_side * np.cumprod(np.where(switch, -1.0, 1.0))
+            flip = np.where(rng.random(n) < 0.8, 1.0, -1.0)
+            yaw = rng.uniform(0.35, 1.3, size=n) * side * flip
+            pitch = rng.uniform(-0.15, 0.25, size=n)
+        else:  # traffic checks while crossing: one side, ahead, the other side, ahead ...
+            dwell = rng.uniform(0.6, 1.3, size=n)
+            look = np.arange(n) % 2 == 0
+            switch = rng.random(n) < 0.8
+            side = p.look_side * np.cumprod(np.where(look & switch, -1.0, 1.0))
+            side = np.roll(side, 1)
+            side[0] = p.look_side
+            yaw = np.where(look, rng.uniform(0.75, 1.25, size=n) * side, rng.uniform(-0.1, 0.1, size=n))
+            pitch = rng.uniform(0.0, 0.15, size=n)
+        start = float(rng.uniform(-0.5, 0.5))
+        times = np.concatenate([[-60.0, -0.5], start + np.concatenate([[0.0], np.cumsum(dwell[:-1])]), [1e7]])
+        yaw = np.concatenate([[0.0, 0.0], yaw, yaw[-1:]])
+        pitch = np.concatenate([[0.0, 0.0], pitch, pitch[-1:]])
+        return times, yaw, pitch
 
     def _look_around(self, t, q) -> None:
         tempo = self.params.tempo
@@ -552,14 +659,19 @@ class Motion:
         w = self._gesture_weight(t)
         osc = np.sin(self._cycles(t, 1.8 * p.tempo))
         a = p.amplitude
-        self._blend_arm(q, side, w, {
-            "shoulder_flex": 2.45 + 0.05 * np.sin(self._cycles(t, 0.3)),
-            "shoulder_abd": 0.35 + 0.32 * a * osc,
-            "shoulder_rot": -0.25,
-            "elbow": 0.45 + 0.25 * a * np.sin(self._cycles(t, 1.8 * p.tempo) + 0.8),
-            "forearm_rot": 0.0,
-            "wrist": 0.0,
-        })
+        self._blend_arm(
+            q,
+            side,
+            w,
+            {
+                "shoulder_flex": 2.45 + 0.05 * np.sin(self._cycles(t, 0.3)),
+                "shoulder_abd": 0.35 + 0.32 * a * osc,
+                "shoulder_rot": -0.25,
+                "elbow": 0.45 + 0.25 * a * np.sin(self._cycles(t, 1.8 * p.tempo) + 0.8),
+                "forearm_rot": 1.5,  # palm to the front
+                "wrist": -0.1,
+            },
+        )
         sign = 1.0 if side == "l" else -1.0
         q[..., J["spine_lat"]] += -sign * 0.06 * w
         q[..., J["neck_pitch"]] += -0.08 * w
@@ -571,14 +683,19 @@ class Motion:
         phase = self._cycles(t, 1.4 * p.tempo)
         a = p.amplitude
         for side in sides:
-            self._blend_arm(q, side, w, {
-                "shoulder_flex": 1.30 + 0.22 * a * np.sin(phase),
-                "shoulder_abd": 0.12 if p.variant == 0 else 0.22,
-                "shoulder_rot": 0.0,
-                "elbow": 0.25 + 0.12 * a * np.sin(phase + 0.6),
-                "forearm_rot": 1.5,
-                "wrist": -0.95 + 0.25 * a * np.sin(phase + 1.2),
-            })
+            self._blend_arm(
+                q,
+                side,
+                w,
+                {
+                    "shoulder_flex": 1.30 + 0.22 * a * np.sin(phase),
+                    "shoulder_abd": 0.12 if p.variant == 0 else 0.22,
+                    "shoulder_rot": 0.0,
+                    "elbow": 0.25 + 0.12 * a * np.sin(phase + 0.6),
+                    "forearm_rot": 1.5,
+                    "wrist": -1.1 + 0.12 * a * np.sin(phase + 1.2),  # fingers up, palm to the vehicle
+                },
+            )
         q[..., J["spine_flex"]] += 0.03 * w
 
     def _phone(self, t, q) -> None:
@@ -587,31 +704,48 @@ class Motion:
         w = self._gesture_weight(t)
         tap = np.sin(self._cycles(t, 2.5 * p.tempo))
         if p.variant == 0:  # reading / typing in front of the chest, head bowed
-            self._blend_arm(q, side, w, {
-                "shoulder_flex": 0.35, "shoulder_abd": 0.12, "shoulder_rot": 0.35,
-                "elbow": 1.85, "forearm_rot": -0.9, "wrist": -0.25 + 0.05 * tap,
-            })
+            self._blend_arm(
+                q,
+                side,
+                w,
+                {
+                    "shoulder_flex": 0.35,
+                    "shoulder_abd": 0.12,
+                    "shoulder_rot": 0.35,
+                    "elbow": 1.85,
+                    "forearm_rot": -0.9,
+                    "wrist": -0.25 + 0.05 * tap,
+                },
+            )
             q[..., J["neck_pitch"]] += 0.45 * w
             q[..., J["spine_flex"]] += 0.05 * w
         else:  # calling: hand at the ear
-            self._blend_arm(q, side, w, {
-                "shoulder_flex": 0.75, "shoulder_abd": 0.55, "shoulder_rot": 0.6,
-                "elbow": 2.35, "forearm_rot": 0.2, "wrist": 0.25,
-            })
+            self._blend_arm(
+                q,
+                side,
+                w,
+                {
+                    "shoulder_flex": 0.75,
+                    "shoulder_abd": 0.55,
+                    "shoulder_rot": 0.6,
+                    "elbow": 2.35,
+                    "forearm_rot": 0.2,
+                    "wrist": 0.25,
+                },
+            )
             q[..., J["neck_pitch"]] += 0.12 * w
             sign = 1.0 if side == "l" else -1.0
             q[..., J["neck_yaw"]] += sign * 0.1 * w
 
     @staticmethod
     def _respect_limits(q: np.ndarray) -> None:
-        for name, k in J.items():
-            lo, hi = joint_range(name)
-            np.clip(q[..., k], lo + 1e-3, hi - 1e-3, out=q[..., k])
+        np.clip(q, LIMIT_LO + 1e-3, LIMIT_HI - 1e-3, out=q)
 
 
 # ------------------------------------------------------------------------------- standing height
-def pelvis_height(q: np.ndarray, pelvis_roll: np.ndarray, body: BodyProportions,
-                  clearance: float = 0.004) -> np.ndarray:
+def pelvis_height(
+    q: np.ndarray, pelvis_roll: np.ndarray, body: BodyProportions, clearance: float = 0.004
+) -> np.ndarray:
     """Spine-base height that puts the lower foot's sole ``clearance`` above the ground.
 
     Sagittal-plane forward kinematics of each leg (hip flexion, knee, ankle, foot capsule ends), with

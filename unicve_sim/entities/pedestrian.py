@@ -1,35 +1,41 @@
 """An articulated pedestrian: a physical body that walks, waves and signals, and falls when hit.
 
 Why this build: a mocap-driven body has infinite mass (it would shove a 6 t bus backwards), so the
-pelvis is a free body (three slides and a ball joint, because MuJoCo allows a free joint only on a
-top-level body and a dm_control attachment frame is not one) softly welded to an *anchor site*. The
-script moves the anchor (``model.site_pos``/``site_quat``: the weld follows it at run time) and sets
-position-actuator targets of 25 limb hinges; every body has gravity compensation, so the weld and the
-servos only carry the dynamics. A bus hitting the body is an ordinary MuJoCo contact between the
-bus's geoms and the pedestrian's capsules (finite mass, ~50-100 kg). ``release`` switches the weld
-off, drops the gravity compensation and the servo stiffness: the body becomes a ragdoll.
+pelvis is a free body with finite mass (three slides and a ball joint: MuJoCo allows a free joint
+only on a top-level body, which a dm_control attachment frame is not). It is pulled towards the
+scripted pose by stiff, critically damped passive joint springs whose rest position
+(``model.qpos_spring``) the script moves every physics step: a soft weld to an anchor that costs no
+constraint rows (an equality weld doubled the solver's cost). The 25 limb hinges are position
+servos whose gains are sized from each joint's inertia (one bandwidth for all), and every body has
+gravity compensation, so springs and servos only carry the dynamics. Feed-forward of the target's
+velocity cancels the steady lag of the damped springs and servos.
 
-Layout: 15 bodies, 16 capsule/sphere geoms named ``pedestrian_*`` in geom group 3, 25 NTU RGB+D
-joint sites (group 5) in ``unicve_sim.skeleton`` order, read from MuJoCo after kinematics. Geoms
+A bus hitting the body is an ordinary MuJoCo contact between the bus's geoms and the pedestrian's
+capsules (50-100 kg). ``release`` turns the root springs, gravity compensation and servo stiffness
+off: the body becomes a ragdoll. ``watch_impacts`` makes the pedestrian release itself on the first
+contact with the given geoms.
+
+Layout: 15 bodies, 16 capsule/sphere collision geoms (and a visual-only hair cap) named
+``pedestrian_*`` in geom group 3, 25 NTU RGB+D joint sites (group 5) in ``unicve_sim.skeleton``
+order, read from MuJoCo after kinematics. Geoms
 have ``contype=4, conaffinity=1``: they touch everything of the default class (ground, bus, cars) but
 never each other, so limbs may cross the trunk without self-collision and pedestrians do not push
-one another.
-
-Attach with ``arena.attach(pedestrian)`` (a fixed frame, not ``add_free_entity``).
+one another. Attach with ``arena.attach(pedestrian)`` (a fixed frame, not ``add_free_entity``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
+import mujoco
 import numpy as np
 from dm_control import composer, mjcf
 
 from unicve_sim.behaviours.motions import (
     ACTUATED_JOINTS,
-    N_ACTUATED,
     Behaviour,
     BodyProportions,
     Motion,
@@ -39,8 +45,8 @@ from unicve_sim.behaviours.motions import (
     joint_range,
     rest_pose,
 )
-from unicve_sim.constants import GROUP_DEBUG, GROUP_PEDESTRIAN, PHYSICS_TIMESTEP, Semantic
-from unicve_sim.skeleton import JOINT_NAMES, NUM_JOINTS
+from unicve_sim.constants import GROUP_DEBUG, GROUP_PEDESTRIAN, Semantic
+from unicve_sim.skeleton import JOINT_NAMES
 
 __all__ = ["BodyProportions", "Pedestrian", "PedestrianAppearance", "PedestrianGroup", "Style"]
 
@@ -52,13 +58,20 @@ SERVO_OMEGA = 30.0
 SERVO_ZETA = 1.0
 #: a ragdoll keeps this fraction of the servo damping (limp, but not a rattling chain).
 RAGDOLL_DAMPING = 0.05
-#: weld of the pelvis to its anchor: soft (time constant 50 ms, critically damped).
-WELD_SOLREF = (0.05, 1.0)
+#: root springs (pelvis to its scripted pose): bandwidth (rad/s) and damping ratio; 20 rad/s matches
+#: a soft weld with a 50 ms time constant.
+ROOT_OMEGA = 20.0
+ROOT_ZETA = 1.0
 #: steps of motion computed at once (vectorised), then played back one physics step at a time.
-BLOCK_STEPS = 20
+BLOCK_STEPS = 200
+#: feed-forward lead (s): a spring k and damper b on absolute velocity trail a target moving at v by
+#: (b / k) v = (2 zeta / omega) v; commanding the target that far ahead cancels it.
+ROOT_LEAD = 2.0 * ROOT_ZETA / ROOT_OMEGA
+SERVO_LEAD = 2.0 * SERVO_ZETA / SERVO_OMEGA
 #: how fast a pedestrian turns towards a new heading (rad/s).
 TURN_RATE = 2.5
 
+_HAIR = ((0.1, 0.07, 0.05), (0.25, 0.15, 0.08), (0.55, 0.4, 0.2), (0.6, 0.6, 0.6), (0.05, 0.05, 0.05))
 _SKIN = ((0.96, 0.80, 0.69), (0.87, 0.69, 0.55), (0.76, 0.57, 0.42), (0.55, 0.38, 0.26), (0.36, 0.24, 0.16))
 
 
@@ -70,15 +83,24 @@ class PedestrianAppearance:
     top: tuple[float, float, float] = (0.2, 0.35, 0.7)
     trousers: tuple[float, float, float] = (0.15, 0.15, 0.2)
     shoes: tuple[float, float, float] = (0.08, 0.08, 0.08)
+    hair: tuple[float, float, float] = (0.12, 0.08, 0.05)
     short_sleeves: bool = False
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> "PedestrianAppearance":
+    def sample(cls, rng: np.random.Generator) -> PedestrianAppearance:
         skin = _SKIN[int(rng.integers(len(_SKIN)))]
         top = tuple(float(c) for c in rng.uniform(0.05, 0.95, size=3))
         trousers = tuple(float(c) for c in rng.uniform(0.05, 0.5, size=3))
         shoes = tuple(float(c) for c in rng.uniform(0.03, 0.3, size=3))
-        return cls(skin=skin, top=top, trousers=trousers, shoes=shoes, short_sleeves=bool(rng.random() < 0.4))
+        hair = _HAIR[int(rng.integers(len(_HAIR)))]
+        return cls(
+            skin=skin,
+            top=top,
+            trousers=trousers,
+            shoes=shoes,
+            hair=hair,
+            short_sleeves=bool(rng.random() < 0.4),
+        )
 
 
 def _quat_from_rpy_yaw(yaw: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -96,43 +118,72 @@ def _quat_from_rpy_yaw(yaw: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> 
     return np.stack([w, x, y, z], axis=-1)
 
 
-class _Handles:
-    """Compiled-model indices of one pedestrian (cached per physics)."""
+_CTRL_LO = np.array([joint_range(n)[0] for n in ACTUATED_JOINTS])
+_CTRL_HI = np.array([joint_range(n)[1] for n in ACTUATED_JOINTS])
 
-    def __init__(self, ped: "Pedestrian", physics: Any) -> None:
+
+class _Handles:
+    """Compiled-model indices and raw array views of one pedestrian (cached per physics)."""
+
+    def __init__(self, ped: Pedestrian, physics: Any) -> None:
         b = physics.bind
-        self.model_ptr = physics.model.ptr
-        self.anchor_site = int(b(ped._anchor).element_id)
+        m = physics.model
+        self.model_ptr = m.ptr
+        self.data_ptr = physics.data.ptr
         self.sites = np.asarray(b(ped._joint_sites).element_id)
         self.geoms = np.sort(np.asarray(b(ped._geoms).element_id))
+        self.all_geoms = np.sort(np.append(self.geoms, int(b(ped._hair).element_id)))
+        self.mine = np.zeros(int(m.ngeom) + 1, dtype=bool)  # last slot: geom id -1 (flex contacts)
+        self.mine[self.geoms] = True
+        self.watch_masks: dict[int, tuple[np.ndarray, Any]] = {}
         self.bodies = np.asarray(b(ped._bodies).element_id)
         self.act = np.asarray(b(ped._actuators).element_id)
-        self.weld = int(b(ped._weld).element_id)
-        root_joints = b(ped._root_joints)
-        self.root_qpos = np.concatenate([np.atleast_1d(a) for a in [
-            np.arange(adr, adr + n) for adr, n in zip(root_joints.qposadr, (1, 1, 1, 4))]])
-        self.root_dof = np.concatenate([np.arange(adr, adr + n) for adr, n in zip(root_joints.dofadr, (1, 1, 1, 3))])
+        root = b(ped._root_joints)
+        self.root_joints = np.asarray(root.element_id)
+        q0, d0 = int(root.qposadr[0]), int(root.dofadr[0])
+        if not (
+            np.array_equal(root.qposadr, [q0, q0 + 1, q0 + 2, q0 + 3])
+            and np.array_equal(root.dofadr, [d0, d0 + 1, d0 + 2, d0 + 3])
+        ):
+            raise ValueError(f"pedestrian {ped.name!r}: root joints are not contiguous in qpos/qvel")
+        self.root_qpos = slice(q0, q0 + 7)
+        self.root_dof = slice(d0, d0 + 6)
         limbs = b(ped._limb_joints)
         self.limb_qpos = np.asarray(limbs.qposadr)
         self.limb_dof = np.asarray(limbs.dofadr)
         self.pelvis = int(b(ped._pelvis).element_id)
-        frame = int(physics.model.body_parentid[self.pelvis])
+        frame = int(m.body_parentid[self.pelvis])
+        physics.forward()
         self.frame_pos = np.array(physics.data.xpos[frame])
         self.frame_rot = np.array(physics.data.xmat[frame]).reshape(3, 3)
         self.frame_quat = np.array(physics.data.xquat[frame])
-        self.pelvis_rest = np.array(physics.model.body_pos[self.pelvis])
-        m = physics.model
+        self.pelvis_rest = np.array(m.body_pos[self.pelvis])
+        # raw views of the compiled arrays: the per-step update writes through them without wrappers
+        self.qpos_spring = m.ptr.qpos_spring
+        self.ctrl = physics.data.ptr.ctrl
+        a0 = int(self.act[0])
+        contiguous = np.array_equal(self.act, np.arange(a0, a0 + len(self.act)))
+        self.act_index = slice(a0, a0 + len(self.act)) if contiguous else self.act
+        self.timestep = float(m.opt.timestep)
+        # compiled values that ``release`` zeroes and ``restore`` puts back
         self.gain0 = np.array(m.actuator_gainprm[self.act, 0])
         self.bias0 = np.array(m.actuator_biasprm[self.act, :3])
         self.gravcomp0 = np.array(m.body_gravcomp[self.bodies])
+        self.stiffness0 = np.array(m.jnt_stiffness[self.root_joints])
+        self.damping0 = np.array(m.dof_damping[self.root_dof])
 
 
 class Pedestrian(composer.Entity):
     """A pedestrian with NTU-25 joint sites, driven by ``Motion``s; see the module docstring."""
 
-    def _build(self, name: str = "pedestrian_0", body: BodyProportions | None = None,
-               rng: np.random.Generator | None = None, appearance: PedestrianAppearance | None = None,
-               style: Style | None = None) -> None:
+    def _build(
+        self,
+        name: str = "pedestrian_0",
+        body: BodyProportions | None = None,
+        rng: np.random.Generator | None = None,
+        appearance: PedestrianAppearance | None = None,
+        style: Style | None = None,
+    ) -> None:
         if not isinstance(name, str) or not name or "/" in name:
             raise ValueError(f"pedestrian name must be a non-empty string without '/', got {name!r}")
         if rng is None and (body is None or appearance is None or style is None):
@@ -147,6 +198,8 @@ class Pedestrian(composer.Entity):
         self._build_model()
         self._size_servos()
         self._handles_cache: dict[int, _Handles] = {}
+        self._last_physics: Any = None
+        self._last_handles: _Handles | None = None
         self._motion: Motion = Motion(Behaviour.STAND, MotionParams(seed=0), self._style)
         self._motion_start = 0.0
         self._prev: tuple[Motion, float] | None = None
@@ -156,8 +209,10 @@ class Pedestrian(composer.Entity):
         self._heading_target = 0.0
         self._root_xy = np.zeros(2)
         self._root_time = 0.0
-        self._block: dict[str, np.ndarray] | None = None
+        self._block: dict[str, Any] | None = None
+        self._block_k = -1
         self._released = False
+        self._impact_geoms: np.ndarray | None = None
 
     # --------------------------------------------------------------------------------------- model
     def _build_model(self) -> None:
@@ -167,12 +222,23 @@ class Pedestrian(composer.Entity):
         root = self._mjcf_root
         root.compiler.angle = "radian"
         d = root.default
-        d.geom.set_attributes(contype=CONTYPE, conaffinity=CONAFFINITY, group=GROUP_PEDESTRIAN,
-                              condim=3, friction=(0.8, 0.005, 0.0001))
+        d.geom.set_attributes(
+            contype=CONTYPE,
+            conaffinity=CONAFFINITY,
+            group=GROUP_PEDESTRIAN,
+            condim=3,
+            friction=(0.8, 0.005, 0.0001),
+        )
         d.joint.set_attributes(armature=0.02, damping=0.3, limited=True)
         d.site.set_attributes(group=GROUP_DEBUG, size=(0.012,), rgba=(1, 0.2, 0.2, 1))
         mat = {}
-        for key, rgb in (("skin", ap.skin), ("top", ap.top), ("trousers", ap.trousers), ("shoes", ap.shoes)):
+        for key, rgb in (
+            ("skin", ap.skin),
+            ("top", ap.top),
+            ("trousers", ap.trousers),
+            ("shoes", ap.shoes),
+            ("hair", ap.hair),
+        ):
             mat[key] = root.asset.add("material", name=f"pedestrian_{key}", rgba=(*rgb, 1.0), specular=0.1)
         sleeve = mat["skin"] if ap.short_sleeves else mat["top"]
 
@@ -201,24 +267,35 @@ class Pedestrian(composer.Entity):
             return el
 
         m = bp.mass
-        # anchor: where the script wants the pelvis; a non-identity quat keeps MuJoCo from treating the
-        # site's frame as its body's (then run-time site_quat writes would be ignored)
-        self._anchor = root.worldbody.add("site", name="anchor", pos=(0, 0, bp.pelvis_height),
-                                          quat=(math.cos(5e-4), 0, 0, math.sin(5e-4)), group=GROUP_DEBUG)
         pelvis = new_body(root.worldbody, "pelvis", (0.0, 0.0, bp.pelvis_height))
         self._pelvis = pelvis
+        # stiffness and damping are sized in _size_servos once the compiled inertia is known
         self._root_joints = [
-            pelvis.add("joint", name="root_x", type="slide", axis=(1, 0, 0), limited=False, armature=0,
-                       damping=0),
-            pelvis.add("joint", name="root_y", type="slide", axis=(0, 1, 0), limited=False, armature=0,
-                       damping=0),
-            pelvis.add("joint", name="root_z", type="slide", axis=(0, 0, 1), limited=False, armature=0,
-                       damping=0),
-            pelvis.add("joint", name="root_rot", type="ball", limited=False, armature=0, damping=0),
+            pelvis.add(
+                "joint",
+                name=f"root_{ax}",
+                type="slide",
+                axis=axis,
+                limited=False,
+                armature=0,
+                damping=0,
+                stiffness=0,
+            )
+            for ax, axis in (("x", (1, 0, 0)), ("y", (0, 1, 0)), ("z", (0, 0, 1)))
+        ] + [
+            pelvis.add(
+                "joint", name="root_rot", type="ball", limited=False, armature=0, damping=0, stiffness=0
+            )
         ]
-        weld_site = pelvis.add("site", name="pelvis_weld", pos=(0, 0, 0))
-        geom(pelvis, "pelvis", 0.142 * m, mat["trousers"], type="capsule", size=(0.062 * h * g,),
-             fromto=(0, 0.042 * h, -0.012 * h, 0, -0.042 * h, -0.012 * h))
+        geom(
+            pelvis,
+            "pelvis",
+            0.142 * m,
+            mat["trousers"],
+            type="capsule",
+            size=(0.062 * h * g,),
+            fromto=(0, 0.042 * h, -0.012 * h, 0, -0.042 * h, -0.012 * h),
+        )
         site(pelvis, "spine_base", (0, 0, 0))
         site(pelvis, "hip_left", (0, bp.hip_half_width, -bp.hip_drop))
         site(pelvis, "hip_right", (0, -bp.hip_half_width, -bp.hip_drop))
@@ -227,11 +304,25 @@ class Pedestrian(composer.Entity):
         hinge(torso, "spine_flex", (0, 1, 0))
         hinge(torso, "spine_lat", (-1, 0, 0))
         hinge(torso, "spine_twist", (0, 0, 1))
-        geom(torso, "abdomen", 0.155 * m, mat["top"], type="capsule", size=(0.066 * h * g,),
-             fromto=(0, 0, -0.045 * h, 0, 0, 0.04 * h))
+        geom(
+            torso,
+            "abdomen",
+            0.155 * m,
+            mat["top"],
+            type="capsule",
+            size=(0.066 * h * g,),
+            fromto=(0, 0, -0.045 * h, 0, 0, 0.04 * h),
+        )
         chest_z = bp.torso_upper - 0.045 * h
-        geom(torso, "chest", 0.2 * m, mat["top"], type="capsule", size=(0.058 * h * g,),
-             fromto=(0, 0.052 * h, chest_z, 0, -0.052 * h, chest_z))
+        geom(
+            torso,
+            "chest",
+            0.2 * m,
+            mat["top"],
+            type="capsule",
+            size=(0.058 * h * g,),
+            fromto=(0, 0.052 * h, chest_z, 0, -0.052 * h, chest_z),
+        )
         site(torso, "spine_mid", (0, 0, 0))
         site(torso, "spine_shoulder", (0, 0, bp.torso_upper))
         shoulder_z = bp.torso_upper - bp.shoulder_drop
@@ -239,9 +330,30 @@ class Pedestrian(composer.Entity):
         head = new_body(torso, "head", (0, 0, bp.torso_upper + bp.neck))
         hinge(head, "neck_yaw", (0, 0, 1))
         hinge(head, "neck_pitch", (0, 1, 0))
-        geom(head, "head", 0.081 * m, mat["skin"], type="sphere", size=(0.058 * h,), pos=(0.008 * h, 0, bp.head))
+        geom(
+            head,
+            "head",
+            0.081 * m,
+            mat["skin"],
+            type="sphere",
+            size=(0.058 * h,),
+            pos=(0.012 * h, 0, bp.head),
+        )
+        # hair: visual only, it shows which way the head faces
+        self._hair = head.add(
+            "geom",
+            name="pedestrian_hair",
+            type="sphere",
+            size=(0.06 * h,),
+            pos=(-0.002 * h, 0, bp.head + 0.01 * h),
+            material=mat["hair"],
+            contype=0,
+            conaffinity=0,
+            mass=0,
+        )
         site(head, "neck", (0, 0, 0))
-        site(head, "head", (0, 0, bp.head))
+        # the head's centre sits in front of the neck's yaw axis, so turning the head moves the joint
+        site(head, "head", (0.02 * h, 0, bp.head))
 
         for side, sign in (("left", 1.0), ("right", -1.0)):
             s = side[0]
@@ -249,19 +361,40 @@ class Pedestrian(composer.Entity):
             hinge(upper, f"shoulder_flex_{s}", (0, -1, 0))
             hinge(upper, f"shoulder_abd_{s}", (sign, 0, 0))
             hinge(upper, f"shoulder_rot_{s}", (0, 0, -sign))
-            geom(upper, f"upper_arm_{s}", 0.028 * m, sleeve, type="capsule", size=(0.024 * h * g,),
-                 fromto=(0, 0, 0, 0, 0, -bp.upper_arm))
+            geom(
+                upper,
+                f"upper_arm_{s}",
+                0.028 * m,
+                mat["top"],
+                type="capsule",
+                size=(0.024 * h * g,),
+                fromto=(0, 0, 0, 0, 0, -bp.upper_arm),
+            )
             site(upper, f"shoulder_{side}", (0, 0, 0))
             fore = new_body(upper, f"forearm_{s}", (0, 0, -bp.upper_arm))
             hinge(fore, f"elbow_{s}", (0, -1, 0))
             hinge(fore, f"forearm_rot_{s}", (0, 0, -sign))
-            geom(fore, f"forearm_{s}", 0.016 * m, sleeve if not self._appearance.short_sleeves else mat["skin"],
-                 type="capsule", size=(0.019 * h * g,), fromto=(0, 0, 0, 0, 0, -bp.forearm))
+            geom(
+                fore,
+                f"forearm_{s}",
+                0.016 * m,
+                sleeve,
+                type="capsule",
+                size=(0.019 * h * g,),
+                fromto=(0, 0, 0, 0, 0, -bp.forearm),
+            )
             site(fore, f"elbow_{side}", (0, 0, 0))
             hand = new_body(fore, f"hand_{s}", (0, 0, -bp.forearm))
             hinge(hand, f"wrist_{s}", (-sign, 0, 0))
-            geom(hand, f"hand_{s}", 0.006 * m, mat["skin"], type="capsule", size=(0.017 * h,),
-                 fromto=(0, 0, -0.02 * h, 0, 0, -(bp.hand_tip - 0.017 * h)))
+            geom(
+                hand,
+                f"hand_{s}",
+                0.006 * m,
+                mat["skin"],
+                type="capsule",
+                size=(0.017 * h,),
+                fromto=(0, 0, -0.02 * h, 0, 0, -(bp.hand_tip - 0.017 * h)),
+            )
             site(hand, f"wrist_{side}", (0, 0, 0))
             site(hand, f"hand_{side}", (0, 0, -bp.hand))
             site(hand, f"hand_tip_{side}", (0, 0, -bp.hand_tip))
@@ -272,39 +405,64 @@ class Pedestrian(composer.Entity):
             thigh = new_body(pelvis, f"thigh_{s}", (0, sign * bp.hip_half_width, -bp.hip_drop))
             hinge(thigh, f"hip_flex_{s}", (0, -1, 0))
             hinge(thigh, f"hip_abd_{s}", (sign, 0, 0))
-            geom(thigh, f"thigh_{s}", 0.100 * m, mat["trousers"], type="capsule", size=(0.036 * h * g,),
-                 fromto=(0, 0, 0, 0, 0, -bp.thigh))
+            geom(
+                thigh,
+                f"thigh_{s}",
+                0.100 * m,
+                mat["trousers"],
+                type="capsule",
+                size=(0.036 * h * g,),
+                fromto=(0, 0, 0, 0, 0, -bp.thigh),
+            )
             shank = new_body(thigh, f"shank_{s}", (0, 0, -bp.thigh))
             hinge(shank, f"knee_{s}", (0, 1, 0))
-            geom(shank, f"shank_{s}", 0.0465 * m, mat["trousers"], type="capsule", size=(0.025 * h * g,),
-                 fromto=(0, 0, 0, 0, 0, -bp.shank))
+            geom(
+                shank,
+                f"shank_{s}",
+                0.0465 * m,
+                mat["trousers"],
+                type="capsule",
+                size=(0.025 * h * g,),
+                fromto=(0, 0, 0, 0, 0, -bp.shank),
+            )
             site(shank, f"knee_{side}", (0, 0, 0))
             foot = new_body(shank, f"foot_{s}", (0, 0, -bp.shank))
             hinge(foot, f"ankle_{s}", (0, -1, 0))
             r = bp.foot_radius
             z = -bp.ankle_height + r
-            geom(foot, f"foot_{s}", 0.0145 * m, mat["shoes"], type="capsule", size=(r,),
-                 fromto=(-bp.heel + r, 0, z, bp.toe - r, 0, z))
+            geom(
+                foot,
+                f"foot_{s}",
+                0.0145 * m,
+                mat["shoes"],
+                type="capsule",
+                size=(r,),
+                fromto=(-bp.heel + r, 0, z, bp.toe - r, 0, z),
+            )
             site(foot, f"ankle_{side}", (0, 0, 0))
             site(foot, f"foot_{side}", (0.6 * bp.toe, 0, -0.6 * bp.ankle_height))
-        # thigh sites at the hip joint already exist on the pelvis ("hip_*"), matching Kinect's hips
+        # the hip sites sit on the pelvis at the hip joint centres (Kinect's hips are pelvis points)
 
         by_name = {j.name: j for j in self._limb_joints}
         self._limb_joints = [by_name[n] for n in ACTUATED_JOINTS]
         self._joint_sites = [sites[n] for n in JOINT_NAMES]
         self._actuators = [
-            root.actuator.add("general", name=f"servo_{n}", joint=by_name[n], gaintype="fixed",
-                              biastype="affine", gainprm=(1.0,), biasprm=(0.0, -1.0, -0.1),
-                              ctrlrange=joint_range(n), ctrllimited=True)
+            root.actuator.add(
+                "general",
+                name=f"servo_{n}",
+                joint=by_name[n],
+                gaintype="fixed",
+                biastype="affine",
+                gainprm=(1.0,),
+                biasprm=(0.0, -1.0, -0.1),
+                ctrlrange=joint_range(n),
+                ctrllimited=True,
+            )
             for n in ACTUATED_JOINTS
         ]
-        self._weld = root.equality.add("weld", name="anchor_weld", site1=weld_site, site2=self._anchor,
-                                       solref=WELD_SOLREF)
 
     def _size_servos(self) -> None:
-        """Set each servo's kp/kv from the joint's inertia in the rest pose (same bandwidth for all)."""
-        import mujoco
-
+        """Size servo kp/kv and the root springs from the inertia in the rest pose (one bandwidth for all)."""
         physics = mjcf.Physics.from_mjcf_model(self._mjcf_root)
         m, d = physics.model.ptr, physics.data.ptr
         qadr = np.asarray(physics.bind(self._limb_joints).qposadr)
@@ -314,13 +472,20 @@ class Pedestrian(composer.Entity):
         full = np.zeros((m.nv, m.nv))
         mujoco.mj_fullM(m, d, full)
         inertia = full[dadr, dadr]
-        kp = inertia * SERVO_OMEGA ** 2
+        kp = inertia * SERVO_OMEGA**2
         kv = 2.0 * SERVO_ZETA * inertia * SERVO_OMEGA
         for act, p, v in zip(self._actuators, kp, kv):
             act.gainprm = (float(p),)
             act.biasprm = (0.0, -float(p), -float(v))
-        self._kp = kp
         self._total_mass = float(np.sum(m.body_mass))
+        # root springs: translation carries the whole mass, rotation the body's inertia about the pelvis
+        rot_dofs = int(physics.bind(self._root_joints[3]).dofadr) + np.arange(3)
+        rot_inertia = float(np.mean(np.diag(full)[rot_dofs]))
+        for joint in self._root_joints[:3]:
+            joint.stiffness = self._total_mass * ROOT_OMEGA**2
+            joint.damping = 2.0 * ROOT_ZETA * self._total_mass * ROOT_OMEGA
+        self._root_joints[3].stiffness = rot_inertia * ROOT_OMEGA**2
+        self._root_joints[3].damping = 2.0 * ROOT_ZETA * rot_inertia * ROOT_OMEGA
 
     # ---------------------------------------------------------------------------------- properties
     @property
@@ -371,21 +536,33 @@ class Pedestrian(composer.Entity):
         return list(self._limb_joints)
 
     def _handles(self, physics) -> _Handles:
-        h = self._handles_cache.get(id(physics.model.ptr))
-        if h is None or h.model_ptr is not physics.model.ptr:
+        if physics is self._last_physics:  # composer hands the same physics proxy to every hook
+            return self._last_handles
+        model_ptr = physics.model.ptr
+        h = self._handles_cache.get(id(model_ptr))
+        if h is None or h.model_ptr is not model_ptr or h.data_ptr is not physics.data.ptr:
             h = _Handles(self, physics)
-            self._handles_cache = {id(physics.model.ptr): h}
+            self._handles_cache = {id(model_ptr): h}
+        self._last_physics, self._last_handles = physics, h
         return h
 
     # ------------------------------------------------------------------------------- composer hooks
     def after_compile(self, physics, random_state) -> None:
         self._handles_cache = {}
-        h = self._handles(physics)
-        physics.model.site_sameframe[h.anchor_site] = 0
+        self._last_physics = None
 
     def initialize_episode(self, physics, random_state) -> None:
-        """Undo a previous episode's ragdoll release (gains and gravity compensation live in the model)."""
+        """Undo a previous episode's ragdoll release (gains and gravity compensation live in the model).
+
+        Runs after the task's own ``initialize_episode``: a pedestrian the task (or a script) has placed
+        keeps that placement; one left where the physics reset put it is placed there, so the root
+        springs do not pull it back to where the last episode ended.
+        """
         self.restore(physics)
+        h = self._handles(physics)
+        if not np.allclose(h.qpos_spring[h.root_qpos], physics.data.qpos[h.root_qpos]):
+            x, y, yaw = self.pelvis_pose(physics)
+            self.place(physics, (x, y), yaw)
 
     def before_substep(self, physics, random_state=None) -> None:
         self.update(physics, float(physics.data.time))
@@ -396,7 +573,10 @@ class Pedestrian(composer.Entity):
         if not isinstance(motion, Motion):
             raise ValueError(f"motion must be a Motion, got {motion!r}")
         if not (math.isfinite(time) and math.isfinite(blend) and blend >= 0):
-            raise ValueError(f"set_motion needs finite time and blend >= 0, got time={time!r}, blend={blend!r}")
+            raise ValueError(
+                f"set_motion needs finite time and blend >= 0, got time={time!r}, blend={blend!r}"
+            )
+        self._sync_root()
         if motion.style is not self._style and motion.style != self._style:
             motion = Motion(motion.behaviour, motion.params, self._style)
         self._prev = (self._motion, self._motion_start) if blend > 0 else None
@@ -408,61 +588,86 @@ class Pedestrian(composer.Entity):
         """Turn towards world yaw ``heading`` (rad) at ``TURN_RATE``, or at once if ``immediate``."""
         if not math.isfinite(heading):
             raise ValueError(f"heading must be finite, got {heading!r}")
+        self._sync_root()
         current = self._heading
-        self._heading_target = current + math.remainder(float(heading) - current, 2.0 * math.pi)
+        target = current + math.remainder(float(heading) - current, 2.0 * math.pi)
+        if target == self._heading_target and not immediate:
+            return
+        self._heading_target = target
         if immediate:
-            self._heading = self._heading_target
+            self._heading = target
         self._block = None
 
     def position(self) -> np.ndarray:
-        """Where the script has the pedestrian (world xy of the anchor's nominal root), no physics read."""
+        """Where the script has the pedestrian (world xy of its nominal root), no physics read."""
+        self._sync_root()
         return self._root_xy.copy()
 
+    def _sync_root(self) -> None:
+        """Bring the scripted root state up to the last played step of the current block."""
+        blk = self._block
+        if blk is not None and self._block_k >= 0:
+            self._root_xy = blk["root_xy"][self._block_k].copy()
+            self._heading = float(blk["heading"][self._block_k])
+            self._root_time = blk["t0"] + self._block_k * blk["dt"]
+
     def place(self, physics, xy: Sequence[float], heading: float, time: float | None = None) -> None:
-        """Teleport: root at world ``xy`` facing ``heading``, limbs in the motion's pose, at rest."""
+        """Teleport: root at world ``xy`` facing ``heading``, limbs in the motion's pose, at rest.
+
+        Also undoes a ragdoll release (a placed pedestrian is scripted again).
+        """
         xy = np.asarray(xy, dtype=float).reshape(-1)
         if xy.shape != (2,) or not np.all(np.isfinite(xy)):
             raise ValueError(f"place xy must be 2 finite numbers, got {xy!r}")
         if not math.isfinite(heading):
             raise ValueError(f"place heading must be finite, got {heading!r}")
         t = float(physics.data.time) if time is None else float(time)
+        if not math.isfinite(t):
+            raise ValueError(f"place time must be finite, got {time!r}")
+        if self._released:
+            self.restore(physics)
+        h = self._handles(physics)
+        self._block = None
+        self._block_k = -1
         self._root_xy = xy.copy()
         self._root_time = t
         self._heading = self._heading_target = float(heading)
-        self._block = None
-        h = self._handles(physics)
         pose = self._blended_pose(np.array([t]))
-        anchor_pos, anchor_quat = self._anchor_pose(h, xy[None], np.array([heading]), pose)
-        world_pos, world_quat = self._anchor_world(xy[None], np.array([heading]), pose)
-        q = physics.data.qpos
-        q[h.root_qpos[:3]] = h.frame_rot.T @ (world_pos[0] - h.frame_pos) - h.pelvis_rest
-        q[h.root_qpos[3:]] = self._frame_local_quat(h, world_quat)[0]
-        q[h.limb_qpos] = pose.joints[0]
+        pos, quat = self._root_world(xy[None], np.array([heading]), pose)
+        root = self._root_qpos(h, pos, quat)[0]
+        physics.data.qpos[h.root_qpos] = root
+        physics.data.qpos[h.limb_qpos] = pose.joints[0]
         physics.data.qvel[h.root_dof] = 0.0
         physics.data.qvel[h.limb_dof] = 0.0
-        physics.model.site_pos[h.anchor_site] = anchor_pos[0]
-        physics.model.site_quat[h.anchor_site] = anchor_quat[0]
-        physics.data.ctrl[h.act] = pose.joints[0]
+        h.qpos_spring[h.root_qpos] = root
+        h.ctrl[h.act_index] = pose.joints[0]
         physics.forward()
 
     def update(self, physics, time: float) -> None:
-        """Move the anchor and the servo targets to where the motion has them at ``time``."""
+        """Move the root springs' rest pose and the servo targets to where the motion has them at ``time``.
+
+        Called before every physics step (``before_substep``). The motion is evaluated for
+        ``BLOCK_STEPS`` steps at once and played back; a new motion or heading starts a new block.
+        """
         if self._released:
             return
         h = self._handles(physics)
         blk = self._block
         k = -1
         if blk is not None:
-            k = int(round((time - blk["t0"]) / blk["dt"]))
+            k = round((time - blk["t0"]) / blk["dt"])
         if blk is None or not 0 <= k < BLOCK_STEPS:
-            blk = self._compute_block(h, time, float(physics.model.opt.timestep))
+            if h.model_ptr is not physics.model.ptr or h.data_ptr is not physics.data.ptr:
+                self._last_physics = None  # recompiled outside composer: rebuild the handles
+                h = self._handles(physics)
+            self._sync_root()
+            blk = self._compute_block(h, time, h.timestep)
             k = 0
-        physics.model.site_pos[h.anchor_site] = blk["anchor_pos"][k]
-        physics.model.site_quat[h.anchor_site] = blk["anchor_quat"][k]
-        physics.data.ctrl[h.act] = blk["ctrl"][k]
-        self._root_xy = blk["root_xy"][k].copy()
-        self._heading = float(blk["heading"][k])
-        self._root_time = float(time)
+        h.qpos_spring[h.root_qpos] = blk["root_cmd"][k]
+        h.ctrl[h.act_index] = blk["ctrl"][k]
+        self._block_k = k
+        if self._impact_geoms is not None and self.hit_by(physics, self._impact_geoms):
+            self.release(physics)
 
     # ------------------------------------------------------------------------------------ internals
     def _blended_pose(self, t: np.ndarray) -> MotionPose:
@@ -478,61 +683,100 @@ class Pedestrian(composer.Entity):
             ww = w.reshape(w.shape + (1,) * (a.ndim - 1))
             return (1 - ww) * a + ww * b
 
-        return MotionPose(joints=mix(old.joints, pose.joints), pelvis_height=mix(old.pelvis_height, pose.pelvis_height),
-                          pelvis_offset=mix(old.pelvis_offset, pose.pelvis_offset),
-                          pelvis_rpy=mix(old.pelvis_rpy, pose.pelvis_rpy), speed=mix(old.speed, pose.speed))
+        return MotionPose(
+            joints=mix(old.joints, pose.joints),
+            pelvis_height=mix(old.pelvis_height, pose.pelvis_height),
+            pelvis_offset=mix(old.pelvis_offset, pose.pelvis_offset),
+            pelvis_rpy=mix(old.pelvis_rpy, pose.pelvis_rpy),
+            speed=mix(old.speed, pose.speed),
+        )
 
-    def _compute_block(self, h: _Handles, time: float, dt: float) -> dict[str, np.ndarray]:
-        t = time + dt * np.arange(BLOCK_STEPS)
+    def _compute_block(self, h: _Handles, time: float, dt: float) -> dict[str, Any]:
+        n = BLOCK_STEPS
+        # one step before and after the block, for central-difference velocities (feed-forward)
+        steps = np.arange(-1, n + 1)
+        t = time + dt * steps
         pose = self._blended_pose(t)
         # heading: rate-limited turn towards the target
         err = self._heading_target - self._heading
-        turn = np.clip(err, -TURN_RATE * dt * np.arange(BLOCK_STEPS), TURN_RATE * dt * np.arange(BLOCK_STEPS))
-        heading = self._heading + turn
+        reach = TURN_RATE * dt * np.clip(steps, 0, None)
+        heading = self._heading + np.clip(err, -reach, reach)
         # root: integrate the motion's speed along the heading (from where the last step left it)
         lag = max(time - self._root_time, 0.0)
-        start = self._root_xy + lag * pose.speed[0] * np.array([math.cos(self._heading), math.sin(self._heading)])
+        direction = np.array([math.cos(self._heading), math.sin(self._heading)])
+        start = self._root_xy + lag * pose.speed[1] * direction
         step = pose.speed[:, None] * dt * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        root = start + np.concatenate([np.zeros((1, 2)), np.cumsum(step[:-1], axis=0)])
-        anchor_pos, anchor_quat = self._anchor_pose(h, root, heading, pose)
-        blk = {"t0": time, "dt": dt, "ctrl": pose.joints, "anchor_pos": anchor_pos, "anchor_quat": anchor_quat,
-               "root_xy": root, "heading": heading}
+        root = start + np.concatenate([np.zeros((1, 2)), np.cumsum(step[1:-1], axis=0)])
+        root = np.concatenate([root[:1] - step[:1], root])
+        pos, _ = self._root_world(root, heading, pose)
+        yaw = heading + pose.pelvis_rpy[:, 2]
+        roll, pitch = pose.pelvis_rpy[:, 0], pose.pelvis_rpy[:, 1]
+
+        def lead(x: np.ndarray, gain: float) -> np.ndarray:
+            return x[1:-1] + gain * (x[2:] - x[:-2]) / (2.0 * dt)
+
+        pos_cmd = lead(pos, ROOT_LEAD)
+        quat_cmd = _quat_from_rpy_yaw(lead(yaw, ROOT_LEAD), lead(roll, ROOT_LEAD), lead(pitch, ROOT_LEAD))
+        ctrl = lead(pose.joints, SERVO_LEAD)
+        np.clip(ctrl, _CTRL_LO, _CTRL_HI, out=ctrl)
+        blk = {
+            "t0": time,
+            "dt": dt,
+            "ctrl": ctrl,
+            "root_cmd": self._root_qpos(h, pos_cmd, quat_cmd),
+            "root_xy": root[1:-1],
+            "heading": heading[1:-1],
+        }
         self._block = blk
+        self._block_k = -1
         return blk
 
-    def _anchor_world(self, root_xy: np.ndarray, heading: np.ndarray, pose: MotionPose):
+    @staticmethod
+    def _root_world(root_xy: np.ndarray, heading: np.ndarray, pose: MotionPose):
+        """World position of the spine base and orientation of the pelvis for root xy and heading."""
         c, s = np.cos(heading), np.sin(heading)
         off = pose.pelvis_offset
         x = root_xy[:, 0] + c * off[:, 0] - s * off[:, 1]
         y = root_xy[:, 1] + s * off[:, 0] + c * off[:, 1]
         pos = np.stack([x, y, pose.pelvis_height], axis=-1)
-        quat = _quat_from_rpy_yaw(heading + pose.pelvis_rpy[:, 2], pose.pelvis_rpy[:, 0], pose.pelvis_rpy[:, 1])
-        return pos, quat
-
-    def _anchor_pose(self, h: _Handles, root_xy, heading, pose):
-        """Anchor site pos/quat in the attachment frame's coordinates."""
-        pos, quat = self._anchor_world(root_xy, heading, pose)
-        return (pos - h.frame_pos) @ h.frame_rot, self._frame_local_quat(h, quat)
+        rpy = pose.pelvis_rpy
+        return pos, _quat_from_rpy_yaw(heading + rpy[:, 2], rpy[:, 0], rpy[:, 1])
 
     @staticmethod
-    def _frame_local_quat(h: _Handles, quat: np.ndarray) -> np.ndarray:
+    def _root_qpos(h: _Handles, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """(N, 7) root joint values (slides, ball quaternion) for world pelvis poses."""
+        local = (pos - h.frame_pos) @ h.frame_rot - h.pelvis_rest
         w0, x0, y0, z0 = h.frame_quat
-        if abs(w0 - 1.0) < 1e-12:
-            return quat
-        # conj(frame) * quat
-        a = np.array([w0, -x0, -y0, -z0])
-        w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-        return np.stack([a[0] * w - a[1] * x - a[2] * y - a[3] * z,
-                         a[0] * x + a[1] * w + a[2] * z - a[3] * y,
-                         a[0] * y - a[1] * z + a[2] * w + a[3] * x,
-                         a[0] * z + a[1] * y - a[2] * x + a[3] * w], axis=-1)
+        if abs(w0 - 1.0) > 1e-12:  # conj(frame) * quat
+            w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
+            quat = np.stack(
+                [
+                    w0 * w + x0 * x + y0 * y + z0 * z,
+                    w0 * x - x0 * w - y0 * z + z0 * y,
+                    w0 * y + x0 * z - y0 * w - z0 * x,
+                    w0 * z - x0 * y + y0 * x - z0 * w,
+                ],
+                axis=-1,
+            )
+        return np.concatenate([local, quat], axis=-1)
 
     # ----------------------------------------------------------------------------------- ragdoll
+    def watch_impacts(self, geom_ids: Sequence[int] | np.ndarray | None) -> None:
+        """Release automatically on the first contact with any of ``geom_ids`` (None: stop watching)."""
+        if geom_ids is None:
+            self._impact_geoms = None
+            return
+        ids = np.asarray(geom_ids, dtype=int).reshape(-1)
+        if ids.size == 0:
+            raise ValueError("watch_impacts needs at least one geom id (or None)")
+        self._impact_geoms = ids
+
     def release(self, physics) -> None:
-        """Go limp: weld off, gravity compensation off, servo stiffness off (a little damping stays)."""
+        """Go limp: root springs, gravity compensation and servo stiffness off (a little damping stays)."""
         h = self._handles(physics)
         m = physics.model
-        physics.data.eq_active[h.weld] = 0
+        m.jnt_stiffness[h.root_joints] = 0.0
+        m.dof_damping[h.root_dof] = 0.0
         m.body_gravcomp[h.bodies] = 0.0
         m.actuator_gainprm[h.act, 0] = 0.0
         m.actuator_biasprm[h.act, 1] = 0.0
@@ -540,10 +784,11 @@ class Pedestrian(composer.Entity):
         self._released = True
 
     def restore(self, physics) -> None:
-        """Undo ``release``: weld, gravity compensation and servos back to their compiled values."""
+        """Undo ``release``: root springs, gravity compensation and servos back to their compiled values."""
         h = self._handles(physics)
         m = physics.model
-        physics.data.eq_active[h.weld] = 1
+        m.jnt_stiffness[h.root_joints] = h.stiffness0
+        m.dof_damping[h.root_dof] = h.damping0
         m.body_gravcomp[h.bodies] = h.gravcomp0
         m.actuator_gainprm[h.act, 0] = h.gain0
         m.actuator_biasprm[h.act, :3] = h.bias0
@@ -551,34 +796,57 @@ class Pedestrian(composer.Entity):
         self._block = None
 
     def is_ragdoll(self, physics) -> bool:
-        """True once released (the weld to the anchor is inactive)."""
-        return not bool(physics.data.eq_active[self._handles(physics).weld])
+        """True once released: read from the model (the root springs have no stiffness)."""
+        h = self._handles(physics)
+        return bool(np.all(physics.model.jnt_stiffness[h.root_joints] == 0.0))
 
-    def geom_ids(self, physics) -> np.ndarray:
-        """Sorted ids of this pedestrian's collision geoms in the compiled model."""
-        return self._handles(physics).geoms.copy()
+    def geom_ids(self, physics, visual: bool = False) -> np.ndarray:
+        """Sorted ids of this pedestrian's collision geoms (and the visual-only ones if ``visual``)."""
+        h = self._handles(physics)
+        return (h.all_geoms if visual else h.geoms).copy()
 
     def hit_by(self, physics, other_geom_ids: Sequence[int] | np.ndarray) -> bool:
         """True if any current contact joins one of this pedestrian's geoms and one of ``other_geom_ids``."""
-        n = int(physics.data.ncon)
+        h = self._handles(physics)
+        d = h.data_ptr
+        n = d.ncon
         if n == 0:
             return False
-        other = np.asarray(other_geom_ids, dtype=int).reshape(-1)
-        if other.size == 0:
-            return False
-        ngeom = int(physics.model.ngeom)
-        if other.min() < 0 or other.max() >= ngeom:
-            raise ValueError(f"other_geom_ids out of range [0, {ngeom}): {other.tolist()}")
-        con = physics.data.contact
-        g1 = np.asarray(con.geom1)[:n]
-        g2 = np.asarray(con.geom2)[:n]
-        mine = np.zeros(ngeom, dtype=bool)
-        mine[self._handles(physics).geoms] = True
-        theirs = np.zeros(ngeom, dtype=bool)
-        theirs[other] = True
-        ok = (g1 >= 0) & (g2 >= 0)
-        g1, g2 = g1[ok], g2[ok]
-        return bool(np.any((mine[g1] & theirs[g2]) | (mine[g2] & theirs[g1])))
+        theirs = h.watch_masks.get(id(other_geom_ids))
+        if theirs is None or theirs[1] is not other_geom_ids:
+            other = np.asarray(other_geom_ids, dtype=int).reshape(-1)
+            if other.size and (other.min() < 0 or other.max() >= len(h.mine) - 1):
+                raise ValueError(f"other_geom_ids out of range [0, {len(h.mine) - 1}): {other.tolist()}")
+            mask = np.zeros(len(h.mine), dtype=bool)  # last slot: index -1 (flex contacts) is never ours
+            mask[other] = True
+            theirs = (mask, other_geom_ids)
+            h.watch_masks[id(other_geom_ids)] = theirs
+        g1 = d.contact.geom1[:n]
+        g2 = d.contact.geom2[:n]
+        mine, other_mask = h.mine, theirs[0]
+        return bool(np.any((mine[g1] & other_mask[g2]) | (mine[g2] & other_mask[g1])))
+
+    # ------------------------------------------------------------------------------- kinematics only
+    def qpos_indices(self, physics) -> np.ndarray:
+        """``qpos`` addresses of the root (3 slides, ball quaternion) then the 25 limb hinges."""
+        h = self._handles(physics)
+        return np.concatenate([np.arange(h.root_qpos.start, h.root_qpos.stop), h.limb_qpos])
+
+    def kinematic_qpos(
+        self, physics, root_xy: np.ndarray, heading: np.ndarray, pose: MotionPose
+    ) -> np.ndarray:
+        """(T, 32) ``qpos`` rows (see ``qpos_indices``) that put the body in ``pose`` at root ``root_xy``
+        (T, 2) facing ``heading`` (T,): for kinematics-only staging, same geometry as the scripted body."""
+        root_xy = np.asarray(root_xy, dtype=float).reshape(-1, 2)
+        heading = np.asarray(heading, dtype=float).reshape(-1)
+        if not (len(root_xy) == len(heading) == len(pose.joints)):
+            raise ValueError(
+                f"root_xy ({len(root_xy)}), heading ({len(heading)}) and pose ({len(pose.joints)})"
+                " must have the same length"
+            )
+        h = self._handles(physics)
+        pos, quat = self._root_world(root_xy, heading, pose)
+        return np.concatenate([self._root_qpos(h, pos, quat), pose.joints], axis=1)
 
     # -------------------------------------------------------------------------------------- state
     def joint_positions(self, physics) -> np.ndarray:
@@ -598,7 +866,7 @@ class Pedestrian(composer.Entity):
     def velocity(self, physics) -> np.ndarray:
         """World-frame ``[vx, vy]`` of the pelvis."""
         h = self._handles(physics)
-        v = h.frame_rot @ np.asarray(physics.data.qvel[h.root_dof[:3]])
+        v = h.frame_rot @ np.asarray(physics.data.qvel[h.root_dof.start : h.root_dof.start + 3])
         return v[:2].copy()
 
 
@@ -622,14 +890,3 @@ class PedestrianGroup:
             vel[i] = p.velocity(physics)
             size[i] = (0.3, 2.0 * p.body.shoulder_half_width + 0.1)
         return pose, vel, size
-
-
-def joint_qpos_for(pose: MotionPose) -> np.ndarray:
-    """Limb ``qpos`` (25,) of a single-time pose (helper for kinematics-only staging)."""
-    q = np.asarray(pose.joints)
-    if q.shape[-1] != N_ACTUATED:
-        raise ValueError(f"pose joints must end in {N_ACTUATED}, got {q.shape}")
-    return q
-
-
-_ = (NUM_JOINTS, PHYSICS_TIMESTEP)  # re-exported constants used by callers' type checks

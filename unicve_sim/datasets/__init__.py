@@ -1,0 +1,1 @@
+"""Datasets generated from the simulator (no external data ships with the project)."""
