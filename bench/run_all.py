@@ -24,6 +24,7 @@ SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "env": ("bench.bench_env", [], ["--steps", "20", "--repeats", "1", "--peer-seconds", "1"]),
     "cameras": ("bench.bench_cameras", [], ["--quick"]),
     "pedestrians": ("bench.bench_pedestrians", [], ["--seconds", "8", "--repeats", "1"]),
+    "bev": ("bench.bench_bev", [], ["--quick"]),
     "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
 }
 

@@ -30,14 +30,23 @@ def run_episode(env, driver, *, max_steps: int | None = None, video: str | Path 
                 meta: dict | None = None, hud: bool = True) -> EpisodeRun:
     """Reset ``env``, drive until the route ends (or ``max_steps``), return the episode record."""
     from unicve_sim.render.hud import draw_lines
+    from unicve_sim.render.mosaic import MosaicRecorder, is_mosaic
     from unicve_sim.render.video import VideoRecorder
 
     task = env.task
     recorder = None
+    mosaic = None  # the mosaic layout takes one frame per control step, after the step's snapshot
     t0 = time.perf_counter()
     ts = env.reset()
     driver.reset(env)
-    if video is not None:
+    if video is not None and is_mosaic(video_config):
+        mosaic = MosaicRecorder(video, video_config, env, driver)
+        try:
+            mosaic.capture()
+        except BaseException:
+            mosaic.abort()
+            raise
+    elif video is not None:
         def overlay(frame):
             w = task.world
             d, state = task.next_stop_line(w)
@@ -59,6 +68,8 @@ def run_episode(env, driver, *, max_steps: int | None = None, video: str | Path 
                 raise DriverError(f"driver {type(driver).__name__} returned a bad action: {e}") from None
             ts = env.step(action)
             steps += 1
+            if mosaic is not None:
+                mosaic.capture()
             if on_step is not None:
                 on_step(ts, action)
             if max_steps is not None and steps >= max_steps:
@@ -67,11 +78,15 @@ def run_episode(env, driver, *, max_steps: int | None = None, video: str | Path 
         if recorder is not None:
             task.substep_callbacks.remove(recorder.on_substep)
             recorder.abort()
+        if mosaic is not None:
+            mosaic.abort()
         raise
     path = None
     if recorder is not None:
         task.substep_callbacks.remove(recorder.on_substep)
         path = recorder.close()
+    if mosaic is not None:
+        path = mosaic.close()
     if not task.monitor.done:
         task.monitor.stop()
     record = task.episode_record({"task": task.name, "steps": steps, **(meta or {})})

@@ -1,0 +1,124 @@
+"""The mosaic video: seven camera tiles, the BEV panel, the HUD; the sensor copy renders what the env holds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from unicve_sim.render.mosaic import CAMERA_GRID, MosaicConfig, SensorPhysics
+
+
+@pytest.fixture(scope="module")
+def env():
+    import tasks
+
+    e = tasks.load("free_drive", seed=3)
+    yield e
+    e.close()
+
+
+def read_frames(path) -> list[np.ndarray]:
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(path)
+    try:
+        return [np.asarray(f) for f in reader]
+    finally:
+        reader.close()
+
+
+def test_short_mosaic_video_has_the_layout_and_live_panels(env, tmp_path, full):
+    from agents.drivers import make_driver
+    from unicve_sim.runner import run_episode
+
+    steps = 40 if full else 6
+    cfg = MosaicConfig()
+    path = tmp_path / "mosaic.mp4"
+    run = run_episode(env, make_driver("pure_pursuit"), video=path, video_config=cfg, max_steps=steps)
+    assert run.video == path and path.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mosaic.mp4"]  # no temp file left behind
+    frames = read_frames(path)
+    assert len(frames) == steps + 1  # one frame after reset, one per control step
+    w, h = cfg.frame_size
+    assert (w, h) == (1280, 720)
+    cw, ch = cfg.camera_width, cfg.camera_height
+    last = frames[-1].astype(np.int32)
+    assert last.shape == (h, w, 3)
+    for name, (r, c) in CAMERA_GRID.items():
+        tile = last[r * ch + 20:(r + 1) * ch - 4, c * cw + 4:(c + 1) * cw - 4]
+        assert tile.std() > 12, f"camera tile {name} looks blank"
+    # The front cameras see the road ahead: dark grey asphalt in the lower half of the front view.
+    r, c = CAMERA_GRID["front_wide"]
+    lower = last[r * ch + ch // 2:(r + 1) * ch, c * cw:(c + 1) * cw]
+    assert _share(lower, lambda p: (p.max(-1) - p.min(-1) < 18) & (p.max(-1) < 90)) > 0.3
+    bev = last[:, 3 * cw:]
+    assert bev.shape == (720, 320, 3)
+    assert _share(bev, lambda p: (np.abs(p - (72, 72, 78)).max(-1) < 18)) > 0.05  # drivable area
+    # The bus's outline sits where the ego frame puts it: 30 % of the panel from the bottom, centred.
+    k = cfg.bev_scale / cfg.bev.cell_m
+    r0, c0 = int(cfg.bev.x_front * k), int(cfg.bev.y_left * k)
+    around = bev[r0 - int(6 * k):r0 + int(2 * k), c0 - int(2 * k):c0 + int(2 * k)]
+    assert _share(around, lambda p: (p[..., 1] > 180) & (p[..., 0] < 150) & (p[..., 2] < 170)) > 0.02
+    hud, metrics = last[2 * ch:, :cw], last[2 * ch:, 2 * cw:3 * cw]
+    for panel in (hud, metrics):
+        assert _share(panel, lambda p: p.min(-1) > 200) > 0.005  # white text on the dark panel
+    # The HUD follows the episode (time and speed change from frame to frame); over 40 steps the bus
+    # also moves far enough to change the front view.
+    first = frames[0].astype(np.int32)
+    assert np.abs(first[2 * ch:, :cw] - hud).max() > 100
+    if full:
+        assert np.abs(first[:ch, cw:2 * cw] - last[:ch, cw:2 * cw]).mean() > 2.0
+
+
+def _share(img: np.ndarray, test) -> float:
+    return float(np.mean(test(img.astype(np.int32))))
+
+
+def test_sensor_copy_renders_exactly_what_a_mounted_rig_renders():
+    import tasks
+    from unicve_sim.sensors.camera_renderer import CameraRenderer
+    from unicve_sim.sensors.cameras import attach_cameras, default_camera_rig
+
+    rig = default_camera_rig(96, 72)
+    plain = tasks.load("free_drive", seed=1)
+    mounted = tasks.load("free_drive", seed=1)
+    attach_cameras(mounted.task.bus.chassis_body, rig)  # before the first reset, which compiles the MJCF
+    try:
+        for e in (plain, mounted):
+            e.reset()
+            for k in range(8):
+                e.step(np.array([0.7, 0.0, 0.3 * np.sin(k)]))
+        direct = SensorPhysics(mounted, rig)
+        copy = SensorPhysics(plain, rig)
+        assert not direct.mirror and copy.mirror
+        np.testing.assert_allclose(copy.data.xpos, mounted.physics.data.xpos, atol=1e-9)
+        with CameraRenderer(direct.pair, rig) as a, CameraRenderer(copy.pair, rig) as b:
+            ia, ib = a.render(direct.pair), b.render(copy.pair)
+        for s in rig:
+            assert np.array_equal(ia[s.name]["rgb"], ib[s.name]["rgb"]), s.name
+        # The copy follows later steps too.
+        plain.step(np.array([1.0, 0.0, 0.0]))
+        copy.sync()
+        np.testing.assert_allclose(copy.data.qpos, plain.physics.data.qpos)
+    finally:
+        plain.close()
+        mounted.close()
+
+
+def test_cli_run_writes_a_mosaic(tmp_path):
+    from unicve_sim.cli import _video_config, run_many
+
+    path = tmp_path / "run.mp4"
+    runs, _ = run_many("free_drive", "pure_pursuit", 0, 1, video=str(path), layout="mosaic", progress=False,
+                       max_steps=2)
+    assert runs[0].video == path and len(read_frames(path)) == 3
+    assert isinstance(_video_config("mosaic"), MosaicConfig)
+    with pytest.raises(ValueError, match="layout 'tiles'"):
+        _video_config("tiles")
+
+
+@pytest.mark.parametrize("kwargs, word", [({"camera_width": 0}, "camera_width"), ({"fps": 2.5}, "fps"),
+                                          ({"camera_width": 330}, "multiple of 16")])
+def test_bad_mosaic_config_is_rejected(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        MosaicConfig(**kwargs)
