@@ -2,7 +2,11 @@
 
 Later tasks add actors (cars, pedestrians), scenario monitors and observables through the hooks here;
 the physics step, the action check, the world snapshot, the metrics and termination live once, in this
-class.
+class. Every task gets: collisions from MuJoCo contacts, red-light (and stop-sign) infractions of the
+bus's front on its route, the interaction profiles (THW to the leader and to the follower in the
+adjacent lane, TTI of crossing actors to the bus's path, distance to the nearest actor), and, when a
+task calls :meth:`DrivingTask.add_traffic` in ``build_scene``, a fleet of NPC vehicles driven by the
+traffic controller from the world snapshot.
 """
 
 from __future__ import annotations
@@ -17,12 +21,16 @@ from dm_control.composer.observation import observable
 from dm_env import specs
 
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, validate_action
+from unicve_sim.behaviours.prediction import DEFAULT_TIMES, constant_velocity, path_conflicts
+from unicve_sim.behaviours.traffic import EgoGeometry, TrafficConfig, TrafficController
 from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP
 from unicve_sim.entities.arena import TownArena
+from unicve_sim.entities.car import CarSpec, Fleet
 from unicve_sim.entities.minibus import Minibus, MinibusSpec
 from unicve_sim.metrics import (CollisionTracker, EndingRules, EpisodeRecord, ProfileRecorder, RouteMonitor,
-                                RouteMonitorConfig, build_actor_table)
+                                RouteMonitorConfig, build_actor_table, time_headway)
 from unicve_sim.metrics.contacts import EgoContactWatcher
+from unicve_sim.metrics.red_light import RedLightMonitor
 from unicve_sim.road import RED, Route, TownConfig, build_town, signal_plans
 from unicve_sim.road.signals import combine_states
 from unicve_sim.world import ActorSource, WorldState, gather_actors
@@ -30,6 +38,24 @@ from unicve_sim.world import ActorSource, WorldState, gather_actors
 LOOKAHEAD_POINTS = 10
 LOOKAHEAD_SPACING_M = 5.0
 STOP_LINE_HORIZON_M = 100.0
+#: The ``actors`` observable: this many nearest actors within ACTOR_RANGE_M, rows
+#: [present, x, y, yaw, vx, vy, length, width] in the ego frame (velocity relative to the bus).
+ACTOR_SLOTS = 8
+ACTOR_RANGE_M = 60.0
+ACTOR_FEATURES = 8
+#: Actors farther than this from the bus are not checked for crossing its path (TTI is inf).
+CONFLICT_RANGE_M = 100.0
+
+
+@dataclass(frozen=True)
+class ActorConflicts:
+    """Predicted entries of actors ``index`` (into the snapshot) into the bus's path corridor."""
+
+    index: np.ndarray
+    t_enter: np.ndarray
+    t_exit: np.ndarray
+    s: np.ndarray  # route s of the entry point
+    point: np.ndarray  # (k, 2)
 
 
 @dataclass(frozen=True)
@@ -74,12 +100,16 @@ class DrivingTask(composer.Task):
         self.bus = Minibus(bus_spec)
         self._arena.add_free_entity(self.bus)
         self.actor_sources: list[ActorSource] = []
+        self.fleet: Fleet | None = None
+        self.traffic: TrafficController | None = None
+        self.rng = np.random.default_rng(0)  # re-seeded from the composer random state every episode
         self.signal_groups = self.network.signal_groups
         self._plans = signal_plans()
         self._stop_lines = self.route.stop_lines()
         self.build_scene()
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self._world: WorldState | None = None
+        self._conflict_cache: tuple[WorldState, ActorConflicts] | None = None
         self._step_contacts: set[int] = set()
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
@@ -89,7 +119,22 @@ class DrivingTask(composer.Task):
         """Add entities (cars, pedestrians, obstacles) and ``actor_sources``; called once at construction."""
 
     def initialize_scene(self, physics, random_state: np.random.RandomState) -> None:
-        """Place the scene's actors for a new episode (draw variation from ``random_state``)."""
+        """Place the scene's actors for a new episode (draw variation from ``self.rng``, a Generator seeded
+        from ``random_state``). The traffic controller, if any, has been reset: every vehicle parked."""
+
+    def add_traffic(self, specs: Sequence[CarSpec], config: TrafficConfig | None = None) -> TrafficController:
+        """Create the task's NPC fleet (one vehicle per spec) and its controller; call from ``build_scene``."""
+        if self.traffic is not None:
+            raise ValueError("add_traffic was already called: a task has one fleet")
+        fleet = Fleet(specs)
+        fleet.attach(self._arena)
+        s = self.bus.spec
+        ego = EgoGeometry(length=s.length, width=s.width, rear_overhang=s.rear_overhang,
+                          route_lanes=self.route.lane_ids)
+        self.fleet = fleet
+        self.traffic = TrafficController(fleet, self.network, ego, config)
+        self.actor_sources.insert(0, fleet)
+        return self.traffic
 
     def update_actors(self, physics, world: WorldState, random_state) -> None:
         """Set the controls of the scene's actors from the snapshot; called before the physics step."""
@@ -127,8 +172,12 @@ class DrivingTask(composer.Task):
         lo, hi = self.config.signal_offset_range_s
         offset = float(random_state.uniform(lo, hi)) if hi > lo else lo
         self._plans = signal_plans(offset_s=offset)
+        self.rng = np.random.default_rng(int(random_state.randint(0, 2 ** 31 - 1)))
         x, y, yaw = self.route.pose_at(self.config.start_s)
         self.bus.set_pose(physics, float(x), float(y), float(yaw), self.config.initial_speed)
+        if self.traffic is not None:
+            self.traffic.reset(physics, self.rng)
+            self.fleet.paint(physics, self.rng)
         self.initialize_scene(physics, random_state)
         physics.forward()
         self._actors = build_actor_table(physics.model)
@@ -140,16 +189,25 @@ class DrivingTask(composer.Task):
                                     config=RouteMonitorConfig(on_route_half_width_m=self.config.on_route_half_width_m),
                                     start_time_s=0.0, name=self.name)
         self.profiles = ProfileRecorder() if self.config.record_profiles else None
+        self._red_light = RedLightMonitor(self._stop_lines, self.signal_groups,
+                                          corridor_half_width_m=self.config.on_route_half_width_m)
+        self._infractions_merged = False
         self._last_action = np.zeros(3)
         self._prev_speed = self.config.initial_speed
         self._s_hint = self.config.start_s
-        self._world = self._snapshot(physics)
+        w = self._world = self._snapshot(physics)
+        # the t = 0 sample: progress during the first step counts, a stop line crossed in it is seen
+        self.monitor.update(w.time, w.route_s - self.config.start_s, w.route_d, w.ego_speed, w.ego_pose[:2],
+                            CONTROL_TIMESTEP)
+        self._red_light.update(w.time, self.front_s(w), w.route_d, w.ego_speed, w.signal_states, w.ego_pose[:2])
 
     def before_step(self, physics, action, random_state) -> None:
         act = validate_action(action)
         self._last_action = act
         self.bus.apply_action(physics, act)
         self.update_actors(physics, self._world, random_state)
+        if self.traffic is not None:
+            self.traffic.step(physics, self._world)
         self._step_contacts = set()
 
     def after_substep(self, physics, random_state) -> None:
@@ -163,6 +221,7 @@ class DrivingTask(composer.Task):
         w = self._snapshot(physics)
         self._world = w
         self._collisions.update(w.time, self._step_contacts, w.ego_pose[:2])
+        self._red_light.update(w.time, self.front_s(w), w.route_d, w.ego_speed, w.signal_states, w.ego_pose[:2])
         self.on_contacts(physics, self._step_contacts)
         self.scenario_monitors(physics, w)
         if not self.monitor.done:
@@ -175,14 +234,106 @@ class DrivingTask(composer.Task):
         """React to contacts this step (e.g. a pedestrian goes limp); collisions are already counted."""
 
     def record_profile(self, w: WorldState) -> None:
-        self.profiles.record(w.time, w.ego_speed, w.ego_accel, nearest_actor_m=self.nearest_actor_distance(w),
-                             route_s=w.route_s, route_d=w.route_d)
+        p = self.interaction_profile(w)
+        self.profiles.record(w.time, w.ego_speed, w.ego_accel, thw_leader_s=p["thw_leader_s"],
+                             thw_follower_s=p["thw_follower_s"], tti_s=p["tti_s"],
+                             nearest_actor_m=p["nearest_actor_m"], route_s=w.route_s, route_d=w.route_d,
+                             thw_follower_own_lane_s=p["thw_follower_own_lane_s"], **self.profile_extras(w))
+
+    def profile_extras(self, w: WorldState) -> dict[str, float]:
+        """Extra profile channels of a task (the same set every step; inf where undefined)."""
+        return {}
 
     @staticmethod
     def nearest_actor_distance(w: WorldState) -> float:
         if w.n_actors == 0:
             return float("inf")
         return float(np.min(np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T)))
+
+    # -- interaction numbers ------------------------------------------------------------------------------
+    def front_s(self, w: WorldState) -> float:
+        """Route s of the bus's front bumper."""
+        s = self.bus.spec
+        return float(w.route_s + (s.wheelbase + s.front_overhang) * np.cos(w.heading_error))
+
+    def predict_actors(self, w: WorldState, times: np.ndarray = DEFAULT_TIMES) -> np.ndarray:
+        """Predicted positions ``(n_actors, T, 2)``: NPC vehicles along their plans, others at constant
+        velocity (parked vehicles: nan)."""
+        pred = constant_velocity(w.actor_pose, w.actor_velocity, times)
+        if self.traffic is not None and self.traffic.n:
+            off = w.actor_names.index(self.fleet.names[0])
+            pred[off:off + self.traffic.n] = self.traffic.predict(w, times)
+        return pred
+
+    def crossing_conflicts(self, w: WorldState) -> "ActorConflicts":
+        """Where and when actors within CONFLICT_RANGE_M are predicted to enter the corridor of the bus's
+        path ahead (its current lateral offset, 60 m); computed once per snapshot."""
+        cached = self._conflict_cache
+        if cached is not None and cached[0] is w:
+            return cached[1]
+        spec = self.bus.spec
+        if w.n_actors:
+            near = np.flatnonzero(np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T) < CONFLICT_RANGE_M)
+        else:
+            near = np.zeros(0, int)
+        pred = self.predict_actors(w)[near]
+        hw = 0.5 * spec.width + 0.5 * w.actor_size[near, 1] + 0.3
+        front = self.front_s(w)
+        c = path_conflicts(self.route, pred, DEFAULT_TIMES, (front - 1.0, front + 60.0), hw, d_ref=w.route_d)
+        out = ActorConflicts(index=near, t_enter=c.t_enter, t_exit=c.t_exit, s=c.s, point=c.point)
+        self._conflict_cache = (w, out)
+        return out
+
+    def actors_on_route(self, w: WorldState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Route ``s``, ``d`` of every actor's centre (nearby stretch of the route) and its speed along
+        the route; actors far from the route get large ``|d|``."""
+        if w.n_actors == 0:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        lo = max(0.0, w.route_s - 100.0)
+        f = self.route.project(w.actor_pose[:, :2], s_window=(lo, min(self.route.length, w.route_s + 150.0)))
+        h = np.asarray(f.heading)
+        v = w.actor_velocity[:, 0] * np.cos(h) + w.actor_velocity[:, 1] * np.sin(h)
+        return np.asarray(f.s), np.asarray(f.d), v
+
+    def interaction_profile(self, w: WorldState) -> dict[str, Any]:
+        """THW to the leader (own lane), THW of the follower in the adjacent lane (the one the bus leans
+        toward, else the one that exists) and in its own lane, TTI of each actor to the bus's path, and the
+        distance to the nearest actor. ``inf`` where there is none."""
+        inf = float("inf")
+        out: dict[str, Any] = {"thw_leader_s": inf, "thw_follower_s": inf, "thw_follower_own_lane_s": inf,
+                               "tti_s": {}, "nearest_actor_m": self.nearest_actor_distance(w)}
+        if w.n_actors == 0:
+            return out
+        spec = self.bus.spec
+        s_a, d_a, v_a = self.actors_on_route(w)
+        half_len = 0.5 * w.actor_size[:, 0]
+        lane = self.network.lane(self.route.lane_at(w.route_s))
+        width = lane.width
+        own = int(np.round(w.route_d / width))
+        lanes = {0} | ({1} if lane.left else set()) | ({-1} if lane.right else set())
+        lean = 1 if w.route_d - own * width >= 0 else -1
+        adjacent = own + lean if own + lean in lanes else (own - lean if own - lean in lanes else None)
+        a_lane = np.round(d_a / width)
+        front = self.front_s(w)
+        rear = w.route_s - spec.rear_overhang
+        near = np.abs(s_a - w.route_s) < 120.0
+        ahead = near & (a_lane == own) & (s_a - half_len > front - 0.5)
+        if ahead.any():
+            gap = float(np.min(s_a[ahead] - half_len[ahead] - front))
+            out["thw_leader_s"] = float(time_headway(gap, max(w.ego_speed, 0.0)))
+        for key, ln in (("thw_follower_s", adjacent), ("thw_follower_own_lane_s", own)):
+            if ln is None:
+                continue
+            behind = near & (a_lane == ln) & (s_a + half_len < rear + 0.5)
+            if behind.any():
+                k = np.flatnonzero(behind)[np.argmax(s_a[behind])]
+                gap = float(rear - (s_a[k] + half_len[k]))
+                out[key] = float(time_headway(gap, max(float(v_a[k]), 0.0)))
+        conf = self.crossing_conflicts(w)
+        tti = np.full(w.n_actors, np.inf)
+        tti[conf.index] = conf.t_enter
+        out["tti_s"] = {name: float(t) for name, t in zip(w.actor_names, tti)}
+        return out
 
     def get_reward(self, physics) -> float:
         """Progress along the route in metres this step (the learning stack defines its own reward)."""
@@ -197,7 +348,7 @@ class DrivingTask(composer.Task):
 
     # -- collisions and metrics ---------------------------------------------------------------------------
     def all_infractions(self):
-        return tuple(self._collisions.infractions) + tuple(self.extra_infractions())
+        return tuple(self._collisions.infractions) + self._red_light.infractions + tuple(self.extra_infractions())
 
     def extra_infractions(self) -> Sequence:
         return ()
@@ -205,7 +356,7 @@ class DrivingTask(composer.Task):
     def episode_record(self, meta: dict[str, Any] | None = None) -> EpisodeRecord:
         """Freeze the episode's score: adds collision and scenario infractions to the route monitor."""
         mon = self.monitor
-        if not getattr(self, "_infractions_merged", False):
+        if not self._infractions_merged:
             mon.add_infractions(self.all_infractions())
             self._infractions_merged = True
         return EpisodeRecord.from_monitor(mon, self.profiles, meta or {"task": self.name})
@@ -236,6 +387,7 @@ class DrivingTask(composer.Task):
             "ego_state": observable.Generic(self._obs_ego_state),
             "route_ahead": observable.Generic(self._obs_route_ahead),
             "stop_line_ahead": observable.Generic(self._obs_stop_line),
+            "actors": observable.Generic(self._obs_actors),
         }
         for o in obs.values():
             o.enabled = True
@@ -283,6 +435,38 @@ class DrivingTask(composer.Task):
         if state is not None:
             onehot[state] = 1.0
         return np.array([min(d, STOP_LINE_HORIZON_M), *onehot], np.float32)
+
+    def _obs_actors(self, physics) -> np.ndarray:
+        """The ACTOR_SLOTS nearest actors within ACTOR_RANGE_M, nearest first, in the ego frame:
+        [present, x, y, yaw, vx, vy, length, width] (velocity relative to the bus); empty rows are zero."""
+        w = self._world_for(physics)
+        out = np.zeros((ACTOR_SLOTS, ACTOR_FEATURES), np.float32)
+        if w.n_actors == 0:
+            return out
+        rel = w.actors_in_ego_frame()
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        order = np.argsort(dist, kind="stable")[:ACTOR_SLOTS]
+        order = order[dist[order] <= ACTOR_RANGE_M]
+        k = len(order)
+        yaw = np.mod(w.actor_pose[order, 2] - w.ego_pose[2] + np.pi, 2 * np.pi) - np.pi
+        out[:k] = np.column_stack([np.ones(k), rel[order], w.actor_size[order]])[:, [0, 1, 2, 0, 3, 4, 5, 6]]
+        out[:k, 3] = yaw
+        return out
+
+    def signal_time_to_change(self, group: str, t: float) -> float:
+        """Seconds until ``group`` changes state (privileged: drivers that know the signal plans)."""
+        for plan in self._plans:
+            if group in plan.groups:
+                return float(plan.time_to_change(t, group)) if hasattr(plan, "time_to_change") else float("inf")
+        raise ValueError(f"no signal plan controls group {group!r}; groups: {self.signal_groups}")
+
+    def next_signal(self, w: WorldState) -> tuple[float, int | None, str | None]:
+        """Like :meth:`next_stop_line`, plus the stop line's signal group."""
+        front = w.route_s + self.bus.spec.wheelbase + self.bus.spec.front_overhang
+        for s, sl in self._stop_lines:
+            if s > front - 1.0 and sl.signal_group is not None:
+                return float(s - front), w.signal_state(sl.signal_group), sl.signal_group
+        return float("inf"), None, None
 
     def next_stop_line(self, w: WorldState) -> tuple[float, int | None]:
         """Distance (m, from the bus front) to the next signalised stop line ahead and its state."""

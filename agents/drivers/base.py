@@ -10,6 +10,8 @@ import numpy as np
 _DRIVERS: dict[str, tuple[str, str]] = {
     "pure_pursuit": ("agents.drivers.pure_pursuit", "PurePursuitDriver"),
     "full_throttle": ("agents.drivers.naive", "FullThrottleDriver"),
+    "no_interaction": ("agents.drivers.baselines", "NoInteractionDriver"),
+    "expert": ("agents.drivers.expert", "ExpertDriver"),
 }
 
 
