@@ -21,7 +21,7 @@ from dm_control.composer.observation import observable
 from dm_env import specs
 
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, validate_action
-from unicve_sim.behaviours.prediction import DEFAULT_TIMES, constant_velocity, path_conflicts
+from unicve_sim.behaviours.prediction import DEFAULT_TIMES, constant_velocity, path_conflicts, swept_extra
 from unicve_sim.behaviours.traffic import EgoGeometry, TrafficConfig, TrafficController
 from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP
 from unicve_sim.entities.arena import TownArena
@@ -34,6 +34,8 @@ from unicve_sim.metrics.red_light import RedLightMonitor
 from unicve_sim.road import RED, Route, TownConfig, build_town, signal_plans
 from unicve_sim.road.signals import combine_states
 from unicve_sim.world import ActorSource, WorldState, gather_actors
+
+from tasks.sensing import SensorConfig, SensorSet, mount_sensors
 
 LOOKAHEAD_POINTS = 10
 LOOKAHEAD_SPACING_M = 5.0
@@ -71,6 +73,7 @@ class DrivingTaskConfig:
     on_route_half_width_m: float = 5.25  # 1.5 lanes: lane changes and bus bays stay on route
     signal_offset_range_s: tuple[float, float] = (0.0, 0.0)
     record_profiles: bool = True
+    sensors: tuple[str, ...] = ()  # any of "lidar", "cameras", "radar", "bev" (or "all")
 
     def __post_init__(self) -> None:
         if len(self.route_lanes) == 0:
@@ -98,6 +101,8 @@ class DrivingTask(composer.Task):
             raise ValueError(f"end_s={self.end_s:.1f} beyond the route length {self.route.length:.1f}")
         self._arena = TownArena(self.network)
         self.bus = Minibus(bus_spec)
+        self.sensor_config = SensorConfig.coerce(config.sensors)
+        self.camera_rig = mount_sensors(self.bus, self.sensor_config)
         self._arena.add_free_entity(self.bus)
         self.actor_sources: list[ActorSource] = []
         self.fleet: Fleet | None = None
@@ -113,6 +118,8 @@ class DrivingTask(composer.Task):
         self._step_contacts: set[int] = set()
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
+        self.sensors = SensorSet(self, self.sensor_config, self.camera_rig)
+        self._task_observables.update(self.sensors.observables)
 
     # -- hooks for subclasses ------------------------------------------------------------------------
     def build_scene(self) -> None:
@@ -173,6 +180,7 @@ class DrivingTask(composer.Task):
         offset = float(random_state.uniform(lo, hi)) if hi > lo else lo
         self._plans = signal_plans(offset_s=offset)
         self.rng = np.random.default_rng(int(random_state.randint(0, 2 ** 31 - 1)))
+        self.sensors.reseed(random_state)
         x, y, yaw = self.route.pose_at(self.config.start_s)
         self.bus.set_pose(physics, float(x), float(y), float(yaw), self.config.initial_speed)
         if self.traffic is not None:
@@ -265,6 +273,12 @@ class DrivingTask(composer.Task):
             pred[off:off + self.traffic.n] = self.traffic.predict(w, times)
         return pred
 
+    def swept_extra(self, s: np.ndarray) -> np.ndarray:
+        """Extra half width (m) the bus's body sweeps at route ``s`` (its front corner in turns)."""
+        spec = self.bus.spec
+        kappa = self.route.path.curvature_at(np.clip(s, 0.0, self.route.length))
+        return swept_extra(kappa, spec.width, spec.wheelbase + spec.front_overhang)
+
     def crossing_conflicts(self, w: WorldState) -> "ActorConflicts":
         """Where and when actors within CONFLICT_RANGE_M are predicted to enter the corridor of the bus's
         path ahead (its current lateral offset, 60 m); computed once per snapshot."""
@@ -279,7 +293,8 @@ class DrivingTask(composer.Task):
         pred = self.predict_actors(w)[near]
         hw = 0.5 * spec.width + 0.5 * w.actor_size[near, 1] + 0.3
         front = self.front_s(w)
-        c = path_conflicts(self.route, pred, DEFAULT_TIMES, (front - 1.0, front + 60.0), hw, d_ref=w.route_d)
+        c = path_conflicts(self.route, pred, DEFAULT_TIMES, (front - 1.0, front + 60.0), hw, d_ref=w.route_d,
+                           widen=self.swept_extra)
         out = ActorConflicts(index=near, t_enter=c.t_enter, t_exit=c.t_exit, s=c.s, point=c.point)
         self._conflict_cache = (w, out)
         return out
