@@ -100,6 +100,11 @@ def cmd_run(args) -> int:
                  "penalty": _fmt(summary["infraction_penalty"], 3), "DS": _fmt(summary["driving_score"], 1),
                  "inf/km": _fmt(summary["infractions_per_km"], 2)})
     print(_table(rows, ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    per_scenario = mean_scenarios(runs)
+    if per_scenario:
+        print(f"\nper scenario (mean over {len(runs)} episodes)")
+        print(_table(scenario_rows(per_scenario), SCENARIO_COLS))
+        summary["scenarios"] = per_scenario
     if args.json:
         atomic_write_json(args.json, {"task": args.task, "driver": args.driver, "seed": args.seed,
                                       "episodes": [r.record.to_dict() for r in runs], "summary": summary})
@@ -117,17 +122,51 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     video = out / "demo.mp4"
     t0 = time.perf_counter()
-    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), progress=True,
+    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), layout=args.layout, progress=True,
                              max_steps=args.max_steps)
     wall = time.perf_counter() - t0
     run = runs[0]
     r = run.record.result
     print(_table(_episode_rows(runs), ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    scen = run.record.meta.get("scenarios")
+    if scen:
+        print(_table(scenario_rows(scen), SCENARIO_COLS))
     print(f"route completion {r.route_completion:.1f}% in {r.duration_s:.1f} s simulated, {wall:.1f} s wall")
     atomic_write_json(out / "demo_metrics.json", {**run.record.to_dict(), "wall_s": wall})
     _save_poster(video, out / "demo_frame.png")
     print(f"wrote {video}, {out / 'demo_metrics.json'} and {out / 'demo_frame.png'}")
     return 0
+
+
+SCENARIO_COLS = ["scenario", "RC", "penalty", "DS", "ext DS", "infractions"]
+
+
+def scenario_rows(scen: dict) -> list[dict]:
+    rows = []
+    for name, m in scen.items():
+        inf = ", ".join(f"{k} {v}" for k, v in m.get("infractions", {}).items()) or "-"
+        rows.append({"scenario": name, "RC": _fmt(m["route_completion"], 1), "penalty": _fmt(m["infraction_penalty"], 3),
+                     "DS": _fmt(m["driving_score"], 1), "ext DS": _fmt(m["extended_driving_score"], 1),
+                     "infractions": inf})
+    return rows
+
+
+def mean_scenarios(runs) -> dict:
+    """Per-scenario means over episodes (RC, penalty, DS, extended DS; infraction totals)."""
+    out: dict[str, dict] = {}
+    metas = [r.record.meta.get("scenarios") for r in runs]
+    if not metas or not all(metas):
+        return out
+    for name in metas[0]:
+        ms = [m[name] for m in metas]
+        inf: dict[str, int] = {}
+        for m in ms:
+            for k, v in m.get("infractions", {}).items():
+                inf[k] = inf.get(k, 0) + v
+        out[name] = {k: float(sum(m[k] for m in ms) / len(ms)) for k in
+                     ("route_completion", "infraction_penalty", "driving_score", "extended_driving_score")}
+        out[name]["infractions"] = inf
+    return out
 
 
 def _save_poster(video: Path, png: Path) -> None:
@@ -218,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--driver", default="pure_pursuit")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-steps", type=int, default=None, help="stop early (for a quick look)")
+    s.add_argument("--layout", default="chase", choices=VIDEO_LAYOUTS)
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")
