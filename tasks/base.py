@@ -115,6 +115,7 @@ class DrivingTask(composer.Task):
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self._world: WorldState | None = None
         self._conflict_cache: tuple[WorldState, ActorConflicts] | None = None
+        self._on_route_cache: tuple[WorldState, tuple] | None = None
         self._step_contacts: set[int] = set()
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
@@ -276,7 +277,7 @@ class DrivingTask(composer.Task):
     def swept_extra(self, s: np.ndarray) -> np.ndarray:
         """Extra half width (m) the bus's body sweeps at route ``s`` (its front corner in turns)."""
         spec = self.bus.spec
-        kappa = self.route.path.curvature_at(np.clip(s, 0.0, self.route.length))
+        kappa = self.route.path.curvature_at(np.minimum(np.maximum(s, 0.0), self.route.length))
         return swept_extra(kappa, spec.width, spec.wheelbase + spec.front_overhang)
 
     def crossing_conflicts(self, w: WorldState) -> "ActorConflicts":
@@ -302,13 +303,19 @@ class DrivingTask(composer.Task):
     def actors_on_route(self, w: WorldState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Route ``s``, ``d`` of every actor's centre (nearby stretch of the route) and its speed along
         the route; actors far from the route get large ``|d|``."""
+        cached = self._on_route_cache
+        if cached is not None and cached[0] is w:
+            return cached[1]
         if w.n_actors == 0:
-            return np.zeros(0), np.zeros(0), np.zeros(0)
-        lo = max(0.0, w.route_s - 100.0)
-        f = self.route.project(w.actor_pose[:, :2], s_window=(lo, min(self.route.length, w.route_s + 150.0)))
-        h = np.asarray(f.heading)
-        v = w.actor_velocity[:, 0] * np.cos(h) + w.actor_velocity[:, 1] * np.sin(h)
-        return np.asarray(f.s), np.asarray(f.d), v
+            out = np.zeros(0), np.zeros(0), np.zeros(0)
+        else:
+            lo = max(0.0, w.route_s - 100.0)
+            f = self.route.project(w.actor_pose[:, :2], s_window=(lo, min(self.route.length, w.route_s + 150.0)))
+            h = np.asarray(f.heading)
+            v = w.actor_velocity[:, 0] * np.cos(h) + w.actor_velocity[:, 1] * np.sin(h)
+            out = np.asarray(f.s), np.asarray(f.d), v
+        self._on_route_cache = (w, out)
+        return out
 
     def interaction_profile(self, w: WorldState) -> dict[str, Any]:
         """THW to the leader (own lane), THW of the follower in the adjacent lane (the one the bus leans

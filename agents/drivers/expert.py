@@ -20,8 +20,9 @@ observation, and is built to be extended by later scenarios:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -151,7 +152,7 @@ class Leader:
         c, s_ = np.abs(np.cos(sit.actor_head)), np.abs(np.sin(sit.actor_head))
         half_w = 0.5 * sit.actor_wid * c + 0.5 * sit.actor_len * s_
         half_l = 0.5 * sit.actor_len * c + 0.5 * sit.actor_wid * s_
-        reach = 0.5 * spec.width + half_w + cfg.corridor_margin_m
+        reach = 0.5 * spec.width + half_w + cfg.corridor_margin_m + sit.task.swept_extra(sit.actor_s)
         inside = (sit.actor_d > lo - reach) & (sit.actor_d < hi + reach)
         gap = sit.actor_s - half_l - sit.front
         ahead = inside & (sit.actor_s > sit.front - 0.5 * spec.length) & (gap < 150.0)

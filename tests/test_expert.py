@@ -1,0 +1,113 @@
+"""The expert driver: its decision rules, and its score on the basic tasks through the CLI.
+
+Default size: 2 episodes per task. ``--full``: 20 episodes per task (the issue's bar: mean DS >= 95 and no
+collision), the same as ``unicve-sim run TASK --driver expert --episodes 20 --seed 0``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from agents.drivers import make_driver
+from agents.drivers.expert import ExpertConfig, ExpertDriver, Limit, Situation, StopLine, travel_time
+from unicve_sim.cli import main
+from unicve_sim.road.signals import AMBER, GREEN, RED
+
+COLLISIONS = ("collision_pedestrian", "collision_vehicle", "collision_static")
+
+
+def test_registered_as_expert():
+    assert isinstance(make_driver("expert"), ExpertDriver)
+    with pytest.raises(ValueError, match="driving task"):
+        make_driver("expert").reset(object())
+
+
+def test_travel_time_accelerates_then_cruises():
+    assert travel_time(50.0, 10.0, 1.0, 10.0) == pytest.approx(5.0)
+    assert travel_time(8.0, 0.0, 1.0, 10.0) == pytest.approx(4.0)  # 0.5 a t^2
+    assert travel_time(100.0, 0.0, 1.0, 10.0) == pytest.approx(10.0 + 50.0 / 10.0)
+
+
+def _situation(v: float) -> Situation:
+    z = np.zeros(0)
+    return Situation(task=None, world=None, route=None, s=0.0, d=0.0, front=0.0, rear=0.0, v=v, v_cruise=11.6,
+                     lane_width=3.5, actor_s=z, actor_d=z, actor_v=z, actor_len=z, actor_wid=z, actor_head=z)
+
+
+def test_the_most_restrictive_limit_wins():
+    drv = ExpertDriver()
+    sit = _situation(10.0)
+    free = drv.acceleration(sit, [])
+    assert 0 < free <= ExpertConfig().max_accel
+    stop_far = drv.acceleration(sit, [Limit("x", gap=80.0)])
+    stop_near = drv.acceleration(sit, [Limit("x", gap=20.0)])
+    assert stop_near < stop_far < free
+    both = drv.acceleration(sit, [Limit("x", gap=80.0), Limit("y", gap=20.0), Limit("z", speed=11.0)])
+    assert both == pytest.approx(stop_near)
+    assert drv.acceleration(sit, [Limit("cap", speed=6.0)]) == pytest.approx(-1.5 * 4.0)  # brake onto a cap
+
+
+class _SignalTask:
+    """Just what the stop-line rule reads."""
+
+    def __init__(self, dist, state, t_left):
+        self.dist, self.state, self.t_left = dist, state, t_left
+
+    def next_signal(self, w):
+        return self.dist, self.state, "g"
+
+    def signal_time_to_change(self, group, t):
+        return self.t_left
+
+
+class _W:
+    time = 0.0
+
+
+def _decide(rule, dist, state, v, t_left=2.0):
+    sit = _situation(v)
+    sit.task, sit.world = _SignalTask(dist, state, t_left), _W()
+    return [lim.name for lim in rule.limits(sit, ExpertConfig())]
+
+
+def test_amber_and_the_dilemma_zone():
+    assert _decide(StopLine(), 40.0, AMBER, 10.0) == ["stop_line"]  # 1.3 m/s^2 suffices: stop
+    assert _decide(StopLine(), 8.0, AMBER, 12.0) == []  # cannot stop, clears before red: go
+    assert _decide(StopLine(), 20.0, AMBER, 12.0, t_left=1.0) == ["stop_line"]  # 3.9 m/s^2, would not clear
+    rule = StopLine()
+    assert _decide(rule, 10.0, AMBER, 12.0) == []  # committed on amber ...
+    assert _decide(rule, 9.5, RED, 12.0) == []  # ... and stays committed when it turns red (same line)
+    assert _decide(StopLine(), 30.0, RED, 8.0) == ["stop_line"]
+    assert _decide(StopLine(), 30.0, GREEN, 8.0) == []
+    assert math.isfinite(ExpertConfig().amber_max_decel)
+
+
+@pytest.mark.parametrize("task", ["car_following", "lane_change", "right_turn"])
+def test_expert_scores_on_the_basic_tasks(task, full, tmp_path):
+    episodes = 20 if full else 2
+    out = tmp_path / f"{task}.json"
+    assert main(["run", task, "--driver", "expert", "--seed", "0", "--episodes", str(episodes),
+                 "--json", str(out), "--no-progress"]) == 0
+    data = json.loads(out.read_text())
+    results = [ep["result"] for ep in data["episodes"]]
+    assert len(results) == episodes
+    for r in results:
+        for key in ("route_completion", "infraction_penalty", "driving_score", "infractions", "route_length_m",
+                    "duration_s"):
+            assert key in r
+        assert sum(r["infractions"].get(k, 0) for k in COLLISIONS) == 0, r["infractions"]
+        assert r["infractions"].get("red_light", 0) == 0
+    assert data["summary"]["driving_score"] >= 95.0
+    assert np.mean([r["driving_score"] for r in results]) == pytest.approx(data["summary"]["driving_score"])
+    profiles = [ep["profiles"]["columns"] for ep in data["episodes"]]
+    if task == "car_following":
+        assert all(np.isfinite(np.array(p["thw_leader_s"], float)).mean() > 0.5 for p in profiles)
+    if task == "lane_change":  # overtakes the truck: the truck ends up behind, in the other lane
+        assert any(np.isfinite(np.array(p["thw_follower_s"], float)).any() for p in profiles)
+        assert any(np.max(p["route_d"]) > 2.5 for p in profiles)
+    if task == "right_turn":  # crossing traffic has a finite time to the conflict point at times
+        assert any(np.isfinite(np.array(p["tti_min_s"], float)).any() for p in profiles)

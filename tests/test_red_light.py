@@ -1,0 +1,109 @@
+"""Red-light and stop-sign infractions: the unit rules, and the monitor wired into a real task."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tasks
+from agents.drivers.expert import ExpertDriver
+from agents.drivers.pure_pursuit import PurePursuitDriver
+from unicve_sim.metrics import InfractionType, infraction_penalty
+from unicve_sim.metrics.red_light import RedLightMonitor, RouteStopLine
+from unicve_sim.road.signals import AMBER, GREEN, RED
+from unicve_sim.runner import run_episode
+
+GROUPS = ("a", "b")
+
+
+def _monitor(**kw) -> RedLightMonitor:
+    return RedLightMonitor([RouteStopLine(50.0, "sl_a", "a"), RouteStopLine(120.0, "sign", None)], GROUPS, **kw)
+
+
+def _drive(mon, fronts, states, speeds=None, d=0.0):
+    out = []
+    for k, (f, st) in enumerate(zip(fronts, states)):
+        v = 5.0 if speeds is None else speeds[k]
+        out += mon.update(0.1 * k, f, d, v, np.array(st), (f, 0.0))
+    return out
+
+
+def test_crossing_on_red_is_one_infraction():
+    mon = _monitor()
+    got = _drive(mon, [40, 45, 49.9, 50.4, 51, 60, 70], [(RED, GREEN)] * 7)
+    assert [i.type for i in got] == [InfractionType.RED_LIGHT]
+    assert got[0].details["stop_line"] == "sl_a" and got[0].details["signal_group"] == "a"
+    assert mon.infractions == tuple(got)
+
+
+@pytest.mark.parametrize("state", [GREEN, AMBER])
+def test_crossing_on_green_or_amber_is_fine(state):
+    assert _drive(_monitor(), [45, 49, 51, 55], [(state, RED)] * 4) == []
+
+
+def test_standing_on_the_line_when_it_turns_red_is_fine():
+    mon = _monitor()
+    states = [(GREEN, RED), (AMBER, RED), (RED, RED), (RED, RED)]
+    assert _drive(mon, [49.0, 50.2, 50.2, 50.3], states) == []
+
+
+def test_other_groups_and_driving_beside_the_route_do_not_count():
+    assert _drive(_monitor(), [45, 55], [(GREEN, RED)] * 2) == []  # group b is red, the line is group a's
+    assert _drive(_monitor(), [45, 55], [(RED, RED)] * 2, d=8.0) == []  # 8 m off the route corridor
+
+
+def test_stop_sign_needs_a_stop_close_before_the_line():
+    rolling = _monitor()
+    got = _drive(rolling, [100, 110, 115, 119, 121], [(GREEN, GREEN)] * 5)
+    assert [i.type for i in got] == [InfractionType.STOP_SIGN]
+    stopped = _monitor()
+    speeds = [5.0, 2.0, 0.05, 0.0, 1.0, 3.0]
+    assert _drive(stopped, [100, 110, 115, 115, 118, 121], [(GREEN, GREEN)] * 6, speeds) == []
+    far = _monitor()  # a stop 25 m before the line does not count
+    assert len(_drive(far, [95, 95, 110, 121], [(GREEN, GREEN)] * 4, [0.0, 0.0, 5.0, 5.0])) == 1
+
+
+def test_bad_inputs_name_the_value():
+    with pytest.raises(ValueError, match="front_s"):
+        _monitor().update(0.0, float("nan"), 0.0, 1.0, np.array([RED, RED]), (0, 0))
+    with pytest.raises(ValueError, match="signal_states"):
+        _monitor().update(0.0, 1.0, 0.0, 1.0, np.array([RED]), (0, 0))
+    with pytest.raises(ValueError, match="'zz'"):
+        RedLightMonitor([RouteStopLine(1.0, "x", "zz")], GROUPS)
+    with pytest.raises(ValueError, match="corridor_half_width_m"):
+        _monitor(corridor_half_width_m=0.0)
+
+
+class _IgnoresSignals(PurePursuitDriver):
+    """Tracks the route at a fixed throttle and never looks at the signals."""
+
+    def act(self, timestep):
+        obs = timestep.observation
+        route = np.asarray(obs["route_ahead"], dtype=float).reshape(-1, 2)
+        speed = float(obs["ego_state"][0])
+        return np.array([0.45 if speed < 9.0 else 0.0, 0.0, self.steer(route, max(speed, 0.0))])
+
+
+def _to_the_junction(driver, steps=420):
+    # offset 10 s: J1 north-south is red from t = 18 s to 50 s, when the bus reaches its stop line
+    env = tasks.load("free_drive", seed=0, signal_offset_range_s=(10.0, 10.0))
+    return env, run_episode(env, driver, max_steps=steps).record
+
+
+def test_running_the_red_at_j1_costs_0_7():
+    env, rec = _to_the_junction(_IgnoresSignals())
+    assert env.task.world.route_s > 300.0  # through the junction
+    r = rec.result
+    assert r.infractions[InfractionType.RED_LIGHT] == 1
+    assert [i for i in rec.infractions if i.type is InfractionType.RED_LIGHT][0].details["stop_line"] == \
+        "stop:south/f1"
+    assert r.infraction_penalty == pytest.approx(infraction_penalty({"red_light": 1}))
+    assert r.infraction_penalty == pytest.approx(0.7)
+
+
+def test_the_expert_waits_for_green():
+    env, rec = _to_the_junction(ExpertDriver(), steps=380)
+    w = env.task.world
+    assert rec.result.infractions[InfractionType.RED_LIGHT] == 0
+    dist, state = env.task.next_stop_line(w)
+    assert state == RED and 0.0 < dist < 4.0 and abs(w.ego_speed) < 0.1  # waiting at the line
