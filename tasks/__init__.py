@@ -11,6 +11,9 @@ from dm_control import composer  # noqa: E402
 # name -> (module, class); modules are imported on demand so listing tasks stays cheap.
 _REGISTRY: dict[str, tuple[str, str]] = {
     "free_drive": ("tasks.free_drive", "FreeDrive"),
+    "car_following": ("tasks.car_following", "CarFollowing"),
+    "lane_change": ("tasks.lane_change", "LaneChange"),
+    "right_turn": ("tasks.right_turn", "RightTurn"),
 }
 
 
