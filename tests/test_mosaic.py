@@ -74,35 +74,18 @@ def _share(img: np.ndarray, test) -> float:
     return float(np.mean(test(img.astype(np.int32))))
 
 
-def test_sensor_copy_renders_exactly_what_a_mounted_rig_renders():
+def test_tasks_mount_the_rig_so_the_mosaic_renders_directly():
+    """Every task mounts the seven cameras, so the mosaic renders the task's own model (no copy)."""
     import tasks
-    from unicve_sim.sensors.camera_renderer import CameraRenderer
-    from unicve_sim.sensors.cameras import attach_cameras, default_camera_rig
+    from unicve_sim.sensors.cameras import default_camera_rig
 
-    rig = default_camera_rig(96, 72)
-    plain = tasks.load("free_drive", seed=1)
-    mounted = tasks.load("free_drive", seed=1)
-    attach_cameras(mounted.task.bus.chassis_body, rig)  # before the first reset, which compiles the MJCF
+    env = tasks.load("free_drive", seed=1)
     try:
-        for e in (plain, mounted):
-            e.reset()
-            for k in range(8):
-                e.step(np.array([0.7, 0.0, 0.3 * np.sin(k)]))
-        direct = SensorPhysics(mounted, rig)
-        copy = SensorPhysics(plain, rig)
-        assert not direct.mirror and copy.mirror
-        np.testing.assert_allclose(copy.data.xpos, mounted.physics.data.xpos, atol=1e-9)
-        with CameraRenderer(direct.pair, rig) as a, CameraRenderer(copy.pair, rig) as b:
-            ia, ib = a.render(direct.pair), b.render(copy.pair)
-        for s in rig:
-            assert np.array_equal(ia[s.name]["rgb"], ib[s.name]["rgb"]), s.name
-        # The copy follows later steps too.
-        plain.step(np.array([1.0, 0.0, 0.0]))
-        copy.sync()
-        np.testing.assert_allclose(copy.data.qpos, plain.physics.data.qpos)
+        env.reset()
+        direct = SensorPhysics(env, default_camera_rig(96, 72))
+        assert not direct.mirror
     finally:
-        plain.close()
-        mounted.close()
+        env.close()
 
 
 def test_cli_run_writes_a_mosaic(tmp_path):
