@@ -1,81 +1,171 @@
 """Environment throughput against MuJoCo's own limit, and against highway-env in the same run.
 
-For each task: the raw ``mujoco.mj_step`` loop on the task's compiled model (no Python task logic)
-beside the full environment step of the same scene driven by the pure-pursuit driver (only
-``env.step`` is timed), so the overhead of our Python is a measured ratio. Peers run in the same
-process on the same machine, rendering off.
+For each task: the full environment step driven by the expert (only ``env.step`` is timed) beside the
+raw ``mujoco.mj_step`` loop on the task's compiled model, replaying the same episode stretch (the
+state at the start of each timed block and the controls of every step; no Python task logic), so the
+overhead of our Python is a measured ratio of the same scene over the same simulated seconds. The
+densest scene is ``bus_route`` when it is registered, else the crowd (10 NPC cars and 6 articulated
+pedestrians on the passenger route); it is also timed with each sensor family on. Peers run in the
+same process on the same machine, rendering off.
+
+Two clocks: the thread's CPU time (``time.thread_time``), which is what one core spends whatever else
+runs on a shared machine, and wall time. Targets use CPU time (both clocks are reported, with the
+load average).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from bench.harness import machine_info, markdown_table, single_thread_env, target, time_calls
+from bench.harness import machine_info, markdown_table, single_thread_env, target
 
 PEERS = ("intersection-v0", "highway-fast-v0")
+#: the dense scene when bus_route is not registered: (cars, pedestrians) of the crowd task
+CROWD_SIZES = (10, 6)
+SENSOR_FAMILIES = ("lidar", "cameras", "radar", "bev")
 
 
-def raw_physics_substep_s(env, substeps: int, repeats: int) -> float:
-    """Seconds per bare ``mj_step`` on a copy of the task's state after a reset."""
-    import mujoco
-
-    m = env.physics.model.ptr
-    d = mujoco.MjData(m)
-    src = env.physics.data.ptr
-    d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = src.qpos, src.qvel, src.act, src.ctrl
-    d.mocap_pos[:], d.mocap_quat[:] = src.mocap_pos, src.mocap_quat
-    mujoco.mj_forward(m, d)
-    return time_calls(lambda: mujoco.mj_step(m, d), substeps, repeats).median
+def _med(x: Sequence[float]) -> float:
+    return float(np.median(x))
 
 
-def env_step_s(env, driver, steps: int, repeats: int) -> tuple[float, dict[str, float]]:
-    """Median seconds per ``env.step`` (driver time excluded) over blocks of ``steps`` steps."""
-    per_block = []
-    for _ in range(repeats + 1):
+def _iqr(x: Sequence[float]) -> float:
+    q = np.percentile(x, [25, 75])
+    return float(q[1] - q[0])
+
+
+def crowd_name(n_cars: int, n_pedestrians: int) -> str:
+    return f"crowd_{n_cars}c_{n_pedestrians}p"
+
+
+def make_env(name: str, seed: int = 0, **options):
+    """A registered task, or ``crowd_<N>c_<M>p`` (the crowd task with N cars and M pedestrians)."""
+    if name.startswith("crowd_"):
+        from tasks.scenarios.crowd import crowd_environment
+
+        try:
+            cars, peds = (int(p[:-1]) for p in name.split("_")[1:3])
+        except ValueError:
+            raise ValueError(f"crowd task names look like crowd_10c_6p, got {name!r}") from None
+        return crowd_environment(cars, peds, seed=seed, **options)
+    import tasks
+
+    return tasks.load(name, seed=seed, **options)
+
+
+def make_expert():
+    from agents.drivers import driver_names, make_driver
+
+    return make_driver("expert") if "expert" in driver_names() else make_driver("pure_pursuit")
+
+
+class _Replay:
+    """What the raw-physics replay needs: the state at the start of each timed block, every step's controls."""
+
+    def __init__(self) -> None:
+        self.blocks: list[tuple[dict[str, np.ndarray], list[np.ndarray]]] = []
+
+    def start_block(self, physics) -> None:
+        d, m = physics.data.ptr, physics.model.ptr
+        state = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(), "time": np.array(d.time),
+                 "qpos_spring": m.qpos_spring.copy(), "dof_frictionloss": m.dof_frictionloss.copy()}
+        self.blocks.append((state, []))
+
+    def record_step(self, physics) -> None:
+        self.blocks[-1][1].append(physics.data.ptr.ctrl.copy())
+
+
+def time_env_steps(env, driver, steps: int, repeats: int, replay: _Replay | None = None) -> dict[str, float]:
+    """Seconds per ``env.step`` (driver excluded), CPU and wall: median and IQR over ``repeats`` blocks of
+    ``steps`` steps after one warm-up block. Each block starts from a reset."""
+    cpu, wall = [], []
+    for r in range(repeats + 1):
         ts = env.reset()
         driver.reset(env)
-        spent = 0.0
+        if replay is not None and r:
+            replay.start_block(env.physics)
+        c = w = 0.0
         for _ in range(steps):
             a = driver.act(ts)
-            t0 = time.perf_counter()
+            w0, c0 = time.perf_counter(), time.thread_time()
             ts = env.step(a)
-            spent += time.perf_counter() - t0
+            c += time.thread_time() - c0
+            w += time.perf_counter() - w0
+            if replay is not None and r:
+                replay.record_step(env.physics)
             if ts.last():
                 ts = env.reset()
                 driver.reset(env)
-        per_block.append(spent / steps)
-    per_block = per_block[1:]  # first block is warm-up
-    q = np.percentile(per_block, [25, 50, 75])
-    return float(q[1]), {"iqr_s": float(q[2] - q[0]), "min_s": float(min(per_block))}
+                if replay is not None and r:
+                    replay.start_block(env.physics)
+        if r:
+            cpu.append(c / steps)
+            wall.append(w / steps)
+    return {"cpu_s": _med(cpu), "cpu_iqr_s": _iqr(cpu), "wall_s": _med(wall), "wall_iqr_s": _iqr(wall),
+            "cpu_min_s": float(min(cpu))}
 
 
-def bench_task(name: str, steps: int, repeats: int, options: dict | None = None) -> dict[str, Any]:
-    import tasks
-    from agents.drivers import make_driver
-    from unicve_sim.constants import CONTROL_TIMESTEP, N_SUBSTEPS
+def time_raw_physics(env, replay: _Replay, substeps_per_step: int) -> dict[str, float]:
+    """Seconds per bare ``mj_step`` replaying the recorded blocks on a fresh MjData of the same model
+    (CPU and wall; median over blocks). The model's run-time parameters are restored afterwards."""
+    import mujoco
 
-    env = tasks.load(name, seed=0, **(options or {}))
+    m = env.physics.model.ptr
+    keep = {"qpos_spring": m.qpos_spring.copy(), "dof_frictionloss": m.dof_frictionloss.copy()}
+    d = mujoco.MjData(m)
+    cpu, wall = [], []
+    try:
+        for state, ctrls in replay.blocks:
+            if not ctrls:
+                continue
+            d.qpos[:], d.qvel[:], d.act[:] = state["qpos"], state["qvel"], state["act"]
+            d.time = float(state["time"])
+            m.qpos_spring[:] = state["qpos_spring"]
+            m.dof_frictionloss[:] = state["dof_frictionloss"]
+            mujoco.mj_forward(m, d)
+            w0, c0 = time.perf_counter(), time.thread_time()
+            for ctrl in ctrls:
+                d.ctrl[:] = ctrl
+                mujoco.mj_step(m, d, substeps_per_step)
+            n = len(ctrls) * substeps_per_step
+            cpu.append((time.thread_time() - c0) / n)
+            wall.append((time.perf_counter() - w0) / n)
+    finally:
+        m.qpos_spring[:] = keep["qpos_spring"]
+        m.dof_frictionloss[:] = keep["dof_frictionloss"]
+    return {"cpu_s": _med(cpu), "wall_s": _med(wall)}
+
+
+def bench_task(name: str, steps: int, repeats: int, options: dict | None = None,
+               label: str | None = None) -> dict[str, Any]:
+    from unicve_sim.constants import CONTROL_TIMESTEP, N_SUBSTEPS, PHYSICS_TIMESTEP
+
+    env = make_env(name, **(options or {}))
     env.reset()
-    drv = make_driver("expert") if "expert" in _drivers() else make_driver("pure_pursuit")
-    step_s, spread = env_step_s(env, drv, steps, repeats)
-    raw_s = raw_physics_substep_s(env, steps * N_SUBSTEPS, repeats)
-    task = env.task
-    return {"task": name, "actors": len(getattr(task, "actor_sources", [])) and task.world.n_actors,
-            "ngeom": int(env.physics.model.ngeom), "env_steps_per_s": 1.0 / step_s,
-            "sim_s_per_wall_s": CONTROL_TIMESTEP / step_s, "raw_substep_us": raw_s * 1e6,
-            "raw_sim_s_per_wall_s": 0.005 / raw_s, "overhead_ratio": step_s / (N_SUBSTEPS * raw_s),
-            "env_step_ms": step_s * 1e3, "env_step_iqr_ms": spread["iqr_s"] * 1e3, "driver": drv.__class__.__name__}
-
-
-def _drivers() -> list[str]:
-    from agents.drivers import driver_names
-
-    return driver_names()
+    drv = make_expert()
+    replay = _Replay()
+    step = time_env_steps(env, drv, steps, repeats, replay)
+    raw = time_raw_physics(env, replay, N_SUBSTEPS)
+    m = env.physics.model
+    w = env.task.world
+    row = {"task": label or name, "actors": int(w.n_actors), "nv": int(m.nv), "ngeom": int(m.ngeom),
+           "env_steps_per_s": 1.0 / step["cpu_s"], "sim_s_per_wall_s": CONTROL_TIMESTEP / step["cpu_s"],
+           "sim_s_per_wall_s_wallclock": CONTROL_TIMESTEP / step["wall_s"],
+           "env_step_ms": step["cpu_s"] * 1e3, "env_step_iqr_ms": step["cpu_iqr_s"] * 1e3,
+           "env_step_wall_ms": step["wall_s"] * 1e3, "raw_substep_us": raw["cpu_s"] * 1e6,
+           "raw_substep_wall_us": raw["wall_s"] * 1e6, "raw_sim_s_per_wall_s": PHYSICS_TIMESTEP / raw["cpu_s"],
+           "python_ms_per_step": (step["cpu_s"] - N_SUBSTEPS * raw["cpu_s"]) * 1e3,
+           "overhead_ratio": step["cpu_s"] / (N_SUBSTEPS * raw["cpu_s"]),
+           "overhead_ratio_wallclock": step["wall_s"] / (N_SUBSTEPS * raw["wall_s"]),
+           "driver": drv.__class__.__name__, "options": dict(options or {})}
+    env.close()
+    return row
 
 
 def bench_peer(name: str, seconds: float) -> dict[str, Any]:
@@ -84,6 +174,8 @@ def bench_peer(name: str, seconds: float) -> dict[str, Any]:
         import highway_env  # noqa: F401
     except ImportError as e:
         return {"peer": f"highway-env {name}", "note": f"not installed ({e}); `pip install -e '.[bench]'`"}
+    import importlib.metadata
+
     env = gym.make(name, render_mode=None)
     env.reset(seed=0)
     cfg = env.unwrapped.config
@@ -92,51 +184,92 @@ def bench_peer(name: str, seconds: float) -> dict[str, Any]:
     env.action_space.seed(0)
     for _ in range(3):  # warm-up
         env.step(env.action_space.sample())
-    n, spent, t_end = 0, 0.0, time.perf_counter() + seconds
-    while time.perf_counter() < t_end:
+    n, cpu, wall, t_end = 0, 0.0, 0.0, time.perf_counter() + seconds
+    while time.perf_counter() < t_end or n < 3:
         a = env.action_space.sample()
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         _, _, term, trunc, _ = env.step(a)
-        spent += time.perf_counter() - t0
+        cpu += time.thread_time() - c0
+        wall += time.perf_counter() - w0
         n += 1
         if term or trunc:
             env.reset(seed=int(rng.integers(1 << 30)))
     env.close()
-    step_s = spent / n
-    return {"peer": f"highway-env {name}", "env_steps_per_s": 1.0 / step_s, "sim_s_per_wall_s": sim_per_step / step_s,
-            "sim_s_per_step": sim_per_step, "steps_timed": n}
+    return {"peer": f"highway-env {importlib.metadata.version('highway-env')} {name}",
+            "env_steps_per_s": n / cpu, "sim_s_per_wall_s": sim_per_step * n / cpu,
+            "sim_s_per_wall_s_wallclock": sim_per_step * n / wall, "sim_s_per_step": sim_per_step,
+            "steps_timed": n, "config": "default (rendering off)"}
 
 
-def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int = 3,
-        peer_seconds: float = 10.0) -> dict[str, Any]:
+def dense_task_name() -> tuple[str, str]:
+    """(task, why): bus_route when registered, else the crowd with CROWD_SIZES."""
+    import tasks
+
+    if "bus_route" in tasks.names():
+        return "bus_route", "the full passenger route"
+    return crowd_name(*CROWD_SIZES), ("bus_route is not registered yet: the crowd task (the passenger route with "
+                                      f"{CROWD_SIZES[0]} NPC cars and {CROWD_SIZES[1]} articulated pedestrians)")
+
+
+def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int = 3, peer_seconds: float = 10.0,
+        sensor_steps: int = 30, dense: tuple[str, str] | None = None,
+        progress: Callable[[str], None] = print) -> dict[str, Any]:
+    """Every task (default: all registered) plus the dense scene ``(name, why)`` (default:
+    :func:`dense_task_name`), the dense scene with each sensor family, the peers, and the targets."""
     import tasks
 
     single_thread_env()
-    names = list(task_names or tasks.names())
-    rows = [bench_task(n, steps, repeats) for n in names]
+    dense, why = dense or dense_task_name()
+    names = list(task_names) if task_names is not None else list(tasks.names())
+    if dense not in names:
+        names.append(dense)
+    rows = []
+    for n in names:
+        progress(f"  {n} ...")
+        rows.append(bench_task(n, steps, repeats))
+    by_name = {r["task"]: r for r in rows}
+    sensor_rows = []
+    if sensor_steps > 0:
+        for fam in SENSOR_FAMILIES:
+            progress(f"  {dense} + {fam} ...")
+            try:
+                sensor_rows.append(bench_task(dense, sensor_steps, 2, {"sensors": (fam,)}, label=f"{dense} + {fam}"))
+            except Exception as e:  # a family that cannot run here is reported, the others still run
+                sensor_rows.append({"task": f"{dense} + {fam}", "note": f"failed: {type(e).__name__}: {e}"})
     peers = [bench_peer(p, peer_seconds) for p in PEERS] if peer_seconds > 0 else []
     peers.append({"peer": "MetaDrive 0.4.3", "note": "not measured: it downloads its assets at first start, "
                                                       "which fails on a machine without internet"})
-    targets = []
-    by_name = {r["task"]: r for r in rows}
-    dense = by_name.get("bus_route") or max(rows, key=lambda r: r["ngeom"])
-    targets.append(target(f"{dense['task']} sim s per wall s", dense["sim_s_per_wall_s"], ">=", 50.0))
-    targets.append(target(f"{dense['task']} env step / raw physics", dense["overhead_ratio"], "<=", 1.25, "x"))
+    d = by_name[dense]
+    targets = [target(f"{dense} sim s per wall s (one core, CPU time)", d["sim_s_per_wall_s"], ">=", 50.0),
+               target(f"{dense} env step / raw physics", d["overhead_ratio"], "<=", 1.25, "x")]
     inter = next((p for p in peers if p["peer"].endswith("intersection-v0") and "sim_s_per_wall_s" in p), None)
     if inter:
-        ratio = dense["sim_s_per_wall_s"] / inter["sim_s_per_wall_s"]
-        targets.append(target(f"{dense['task']} / highway-env intersection-v0", ratio, ">=", 4.0, "x"))
-    return {"machine": machine_info(), "config": {"steps": steps, "repeats": repeats, "peer_seconds": peer_seconds,
-                                                  "observations": "state only"},
-            "tasks": rows, "peers": peers, "targets": targets}
+        for p in peers:
+            if "sim_s_per_wall_s" in p:
+                p["ours_over_peer"] = d["sim_s_per_wall_s"] / p["sim_s_per_wall_s"]
+        targets.append(target(f"{dense} / highway-env intersection-v0", inter["ours_over_peer"], ">=", 4.0, "x"))
+    return {"machine": machine_info(), "load_average": list(os.getloadavg()),
+            "config": {"steps": steps, "repeats": repeats, "peer_seconds": peer_seconds, "sensor_steps": sensor_steps,
+                       "observations": "state only (sensor rows: that family on)", "driver": "expert",
+                       "clock": "thread CPU time (wall time beside it)", "dense_task": dense, "dense_why": why},
+            "tasks": rows, "sensors": sensor_rows, "peers": peers, "targets": targets}
+
+
+TASK_COLS = ["task", "actors", "nv", "env_steps_per_s", "sim_s_per_wall_s", "env_step_ms", "raw_substep_us",
+             "raw_sim_s_per_wall_s", "python_ms_per_step", "overhead_ratio", "sim_s_per_wall_s_wallclock"]
 
 
 def print_report(res: dict[str, Any]) -> None:
-    print(f"CPU: {res['machine']['cpu']} ({res['machine']['cores']} cores)")
-    print(markdown_table(res["tasks"], ["task", "ngeom", "env_steps_per_s", "sim_s_per_wall_s", "raw_substep_us",
-                                        "raw_sim_s_per_wall_s", "overhead_ratio"]))
+    m = res["machine"]
+    print(f"CPU: {m['cpu']} ({m['cores']} cores, {m['cores_usable']} usable); load average "
+          f"{', '.join(f'{x:.1f}' for x in res['load_average'])}; clock: {res['config']['clock']}")
+    print(f"dense scene: {res['config']['dense_task']} ({res['config']['dense_why']})\n")
+    print(markdown_table(res["tasks"], TASK_COLS))
+    if res["sensors"]:
+        print()
+        print(markdown_table(res["sensors"], [c for c in TASK_COLS if c not in ("actors", "nv")] + ["note"]))
     print()
-    print(markdown_table(res["peers"], ["peer", "env_steps_per_s", "sim_s_per_wall_s", "note"]))
+    print(markdown_table(res["peers"], ["peer", "env_steps_per_s", "sim_s_per_wall_s", "ours_over_peer", "note"]))
     print()
     print(markdown_table(res["targets"], ["target", "measured", "bar", "met"]))
 
@@ -145,13 +278,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     from unicve_sim.io import atomic_write_json
 
     p = argparse.ArgumentParser(prog="bench_env", description=__doc__)
-    p.add_argument("--tasks", nargs="*")
+    p.add_argument("--tasks", nargs="*", help="registered tasks or crowd_<N>c_<M>p (default: every task)")
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--peer-seconds", type=float, default=10.0)
+    p.add_argument("--sensor-steps", type=int, default=30, help="steps per block with each sensor family (0: skip)")
+    p.add_argument("--quick", action="store_true", help="seconds-long smoke run: free_drive and a small crowd")
     p.add_argument("--json")
     a = p.parse_args(argv)
-    res = run(a.tasks, a.steps, a.repeats, a.peer_seconds)
+    if a.quick:
+        small = (crowd_name(2, 1), "quick run: a small crowd stands in for the dense scene")
+        res = run(a.tasks or ["free_drive"], steps=min(a.steps, 10), repeats=1, peer_seconds=min(a.peer_seconds, 1.0),
+                  sensor_steps=0, dense=small)
+        res["quick"] = True
+    else:
+        res = run(a.tasks, a.steps, a.repeats, a.peer_seconds, a.sensor_steps)
     print_report(res)
     if a.json:
         atomic_write_json(a.json, res)

@@ -11,9 +11,15 @@ from dm_control import composer  # noqa: E402
 # name -> (module, class); modules are imported on demand so listing tasks stays cheap.
 _REGISTRY: dict[str, tuple[str, str]] = {
     "free_drive": ("tasks.free_drive", "FreeDrive"),
+    "bus_route": ("tasks.bus_route", "BusRoute"),
     "car_following": ("tasks.car_following", "CarFollowing"),
     "lane_change": ("tasks.lane_change", "LaneChange"),
     "right_turn": ("tasks.right_turn", "RightTurn"),
+    "unprotected_left_turn": ("tasks.unprotected_left_turn", "UnprotectedLeftTurn"),
+    "narrow_road_encounter": ("tasks.narrow_road_encounter", "NarrowRoadEncounter"),
+    "overtake_lane_change": ("tasks.overtake_lane_change", "OvertakeLaneChange"),
+    "bus_stop_pickup": ("tasks.bus_stop_pickup", "BusStopPickup"),
+    "crosswalk_yield": ("tasks.crosswalk_yield", "CrosswalkYield"),
 }
 
 

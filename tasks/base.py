@@ -11,6 +11,8 @@ traffic controller from the world snapshot.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Sequence
 
@@ -117,6 +119,9 @@ class DrivingTask(composer.Task):
         self._conflict_cache: tuple[WorldState, ActorConflicts] | None = None
         self._on_route_cache: tuple[WorldState, tuple] | None = None
         self._step_contacts: set[int] = set()
+        self._lamps_shown: np.ndarray | None = None  # the signal states the lamps show (model rgba)
+        self._route_lane_s0 = self.route.lane_s0.tolist()
+        self._route_speed_limits = [float(lane.speed_limit) for lane in self.route.lanes]
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
         self.sensors = SensorSet(self, self.sensor_config, self.camera_rig)
@@ -204,6 +209,7 @@ class DrivingTask(composer.Task):
         self._last_action = np.zeros(3)
         self._prev_speed = self.config.initial_speed
         self._s_hint = self.config.start_s
+        self._lamps_shown = None  # repaint the lamps for the new episode's first snapshot
         w = self._world = self._snapshot(physics)
         # the t = 0 sample: progress during the first step counts, a stop line crossed in it is seen
         self.monitor.update(w.time, w.route_s - self.config.start_s, w.route_d, w.ego_speed, w.ego_pose[:2],
@@ -260,10 +266,14 @@ class DrivingTask(composer.Task):
         return float(np.min(np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T)))
 
     # -- interaction numbers ------------------------------------------------------------------------------
+    def _route_lane_index(self, s: float) -> int:
+        """Index of the route lane at route ``s`` (as ``Route.lane_at``: clamped to the first and last)."""
+        return min(max(bisect.bisect_right(self._route_lane_s0, s) - 1, 0), len(self._route_lane_s0) - 1)
+
     def front_s(self, w: WorldState) -> float:
         """Route s of the bus's front bumper."""
         s = self.bus.spec
-        return float(w.route_s + (s.wheelbase + s.front_overhang) * np.cos(w.heading_error))
+        return float(w.route_s + (s.wheelbase + s.front_overhang) * math.cos(w.heading_error))
 
     def predict_actors(self, w: WorldState, times: np.ndarray = DEFAULT_TIMES) -> np.ndarray:
         """Predicted positions ``(n_actors, T, 2)``: NPC vehicles along their plans, others at constant
@@ -280,7 +290,7 @@ class DrivingTask(composer.Task):
         kappa = self.route.path.curvature_at(np.minimum(np.maximum(s, 0.0), self.route.length))
         return swept_extra(kappa, spec.width, spec.wheelbase + spec.front_overhang)
 
-    def crossing_conflicts(self, w: WorldState) -> "ActorConflicts":
+    def crossing_conflicts(self, w: WorldState) -> ActorConflicts:
         """Where and when actors within CONFLICT_RANGE_M are predicted to enter the corridor of the bus's
         path ahead (its current lateral offset, 60 m); computed once per snapshot."""
         cached = self._conflict_cache
@@ -329,9 +339,9 @@ class DrivingTask(composer.Task):
         spec = self.bus.spec
         s_a, d_a, v_a = self.actors_on_route(w)
         half_len = 0.5 * w.actor_size[:, 0]
-        lane = self.network.lane(self.route.lane_at(w.route_s))
+        lane = self.network.lane(self.route.lane_ids[self._route_lane_index(w.route_s)])
         width = lane.width
-        own = int(np.round(w.route_d / width))
+        own = round(w.route_d / width)  # half to even, like np.round
         lanes = {0} | ({1} if lane.left else set()) | ({-1} if lane.right else set())
         lean = 1 if w.route_d - own * width >= 0 else -1
         adjacent = own + lean if own + lean in lanes else (own - lean if own - lean in lanes else None)
@@ -346,7 +356,7 @@ class DrivingTask(composer.Task):
         for key, ln in (("thw_follower_s", adjacent), ("thw_follower_own_lane_s", own)):
             if ln is None:
                 continue
-            behind = near & (a_lane == ln) & (s_a + half_len < rear + 0.5)
+            behind = near & (a_lane == ln) & (s_a + half_len < rear)
             if behind.any():
                 k = np.flatnonzero(behind)[np.argmax(s_a[behind])]
                 gap = float(rear - (s_a[k] + half_len[k]))
@@ -360,7 +370,7 @@ class DrivingTask(composer.Task):
     def get_reward(self, physics) -> float:
         """Progress along the route in metres this step (the learning stack defines its own reward)."""
         w = self._world
-        return float(np.clip(w.ego_speed * np.cos(w.heading_error), -20, 20) * CONTROL_TIMESTEP)
+        return float(min(max(w.ego_speed * math.cos(w.heading_error), -20.0), 20.0) * CONTROL_TIMESTEP)
 
     def should_terminate_episode(self, physics) -> bool:
         return self.monitor.done
@@ -394,7 +404,9 @@ class DrivingTask(composer.Task):
         self._s_hint = float(f.s)
         pos, avel, size, kind, names = gather_actors(self.actor_sources, physics)
         states = combine_states(self._plans, self.signal_groups, t)
-        self._arena.set_signal_states(physics, self.signal_groups, states)
+        if self._lamps_shown is None or not np.array_equal(states, self._lamps_shown):  # lamps change rarely
+            self._arena.set_signal_states(physics, self.signal_groups, states)
+            self._lamps_shown = states
         accel = (speed - self._prev_speed) / CONTROL_TIMESTEP if t > 0 else 0.0
         self._prev_speed = speed
         return WorldState(time=t, ego_pose=pose, ego_velocity=vel, ego_speed=speed,
@@ -438,7 +450,8 @@ class DrivingTask(composer.Task):
         w = self._world_for(physics)
         progress = (w.route_s - self.config.start_s) / self.route_length
         return np.array([w.ego_speed, w.ego_yaw_rate, w.ego_accel, w.route_d, w.heading_error,
-                         float(self.route.speed_limit_at(w.route_s)), progress, *self._last_action], np.float32)
+                         self._route_speed_limits[self._route_lane_index(w.route_s)], progress, *self._last_action],
+                        np.float32)
 
     def _obs_route_ahead(self, physics) -> np.ndarray:
         """Route centre points every 5 m ahead, in the ego frame, flattened (x0, y0, x1, y1, ...)."""

@@ -40,7 +40,7 @@ class CarFollowing(DrivingTask):
 
     @classmethod
     def default_config(cls, **options) -> DrivingTaskConfig:
-        opts = dict(route_lanes=ROUTE, start_s=START_S, end_s=END_S, initial_speed=8.0)
+        opts = {"route_lanes": ROUTE, "start_s": START_S, "end_s": END_S, "initial_speed": 8.0}
         opts.update(options)
         return DrivingTaskConfig(**opts)
 

@@ -11,7 +11,8 @@ staying behind the truck completes the route too, slowly. The route's corridor c
 * opposite carriageway: 2-3 cars per lane;
 * drivers from :func:`unicve_sim.behaviours.traffic.sample_driver_params`, 30 % aggressive.
 
-Time limit: the LB1.0 route timeout (0.8 s/m x 470 m + 5 s = 381 s).
+Time limit: the LB1.0 route timeout (0.8 s/m x 470 m + 5 s = 381 s). Extra profile channel:
+``lane_change_active`` (1 while the bus is between lane centres).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class LaneChange(DrivingTask):
 
     @classmethod
     def default_config(cls, **options) -> DrivingTaskConfig:
-        opts = dict(route_lanes=ROUTE, start_s=START_S, end_s=END_S, initial_speed=5.0)
+        opts = {"route_lanes": ROUTE, "start_s": START_S, "end_s": END_S, "initial_speed": 5.0}
         opts.update(options)
         return DrivingTaskConfig(**opts)
 
@@ -73,6 +74,12 @@ class LaneChange(DrivingTask):
                 tr.spawn(physics, k, [lane], s, float(rng.uniform(9.0, 13.0)), extend=False)
                 s += float(rng.uniform(30.0, 70.0))
                 k += 1
+
+    def profile_extras(self, w) -> dict[str, float]:
+        """``lane_change_active``: 1 while the bus is between lane centres (more than 0.5 m off both)."""
+        width = self.network.lane(ROUTE[0]).width
+        off = abs(w.route_d - width * round(w.route_d / width))
+        return {"lane_change_active": float(off > 0.5)}
 
     def update_actors(self, physics, world, random_state) -> None:
         # the truck keeps its slow pace whatever its driver would like

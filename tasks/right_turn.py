@@ -47,7 +47,7 @@ class RightTurn(DrivingTask):
 
     @classmethod
     def default_config(cls, **options) -> DrivingTaskConfig:
-        opts = dict(route_lanes=ROUTE, start_s=200.0, end_s=None, signal_offset_range_s=(0.0, 60.0))
+        opts = {"route_lanes": ROUTE, "start_s": 200.0, "end_s": None, "signal_offset_range_s": (0.0, 60.0)}
         opts.update(options)
         cfg = DrivingTaskConfig(**opts)
         return cfg

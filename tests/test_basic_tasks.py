@@ -25,13 +25,27 @@ def _task(name):
     return _TASKS[name]
 
 
+_ENVS: dict[str, DrivingEnvironment] = {}
+
+
 class _Conformance(test_utils.EnvironmentTestMixin):
-    """dm_env's conformance tests; each test gets a fresh environment around one task instance."""
+    """dm_env's conformance tests. The fresh-environment test gets a new environment; the others (which
+    reset first) share one per task, to keep the file fast."""
 
     TASK = ""
 
     def make_object_under_test(self):
-        return DrivingEnvironment(_task(self.TASK), random_state=3, strip_singleton_obs_buffer_dim=True)
+        if self._testMethodName == "test_step_on_fresh_environment":
+            return DrivingEnvironment(_task(self.TASK), random_state=3, strip_singleton_obs_buffer_dim=True)
+        if self.TASK not in _ENVS:
+            _ENVS[self.TASK] = DrivingEnvironment(_task(self.TASK), random_state=3,
+                                                  strip_singleton_obs_buffer_dim=True)
+        return _ENVS[self.TASK]
+
+    def tearDown(self):
+        if self.environment is not _ENVS.get(self.TASK):
+            self.environment.close()
+        unittest.TestCase.tearDown(self)
 
     def make_action_sequence(self):
         rng = np.random.default_rng(0)

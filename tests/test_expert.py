@@ -109,5 +109,6 @@ def test_expert_scores_on_the_basic_tasks(task, full, tmp_path):
     if task == "lane_change":  # overtakes the truck: the truck ends up behind, in the other lane
         assert any(np.isfinite(np.array(p["thw_follower_s"], float)).any() for p in profiles)
         assert any(np.max(p["route_d"]) > 2.5 for p in profiles)
+        assert any(np.max(p["lane_change_active"]) == 1.0 for p in profiles)
     if task == "right_turn":  # crossing traffic has a finite time to the conflict point at times
         assert any(np.isfinite(np.array(p["tti_min_s"], float)).any() for p in profiles)

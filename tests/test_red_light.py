@@ -95,7 +95,7 @@ def test_running_the_red_at_j1_costs_0_7():
     assert env.task.world.route_s > 300.0  # through the junction
     r = rec.result
     assert r.infractions[InfractionType.RED_LIGHT] == 1
-    assert [i for i in rec.infractions if i.type is InfractionType.RED_LIGHT][0].details["stop_line"] == \
+    assert next(i for i in rec.infractions if i.type is InfractionType.RED_LIGHT).details["stop_line"] == \
         "stop:south/f1"
     assert r.infraction_penalty == pytest.approx(infraction_penalty({"red_light": 1}))
     assert r.infraction_penalty == pytest.approx(0.7)

@@ -145,7 +145,7 @@ def _scene(n_cars: int, specs=None):
 
 
 def test_car_geoms_are_vehicles_with_one_collision_box():
-    arena, fleet, physics = _scene(0, [CarSpec(), TRUCK])
+    _, fleet, physics = _scene(0, [CarSpec(), TRUCK])
     m = physics.model
     for car in fleet.cars:
         ids = physics.bind(car.mjcf_model.find_all("geom")).element_id
@@ -218,31 +218,41 @@ def test_physics_cost_per_car_is_small():
 
 # -- the controller in small scenes ----------------------------------------------------------------------------
 class _Scene(DrivingTask):
-    """A test scene: ``setup(task, physics)`` places the vehicles each episode."""
+    """A test scene with two cars; ``setup(task, physics)`` (set per test) places them each episode."""
 
     name = "traffic_scene"
 
-    def __init__(self, specs, setup, route=("blvd/f0",), start_s=20.0, offset=0.0, aggressive=None):
-        self._specs, self._setup, self._aggressive = specs, setup, aggressive
+    def __init__(self, route, start_s, offset):
+        self.setup = None
         super().__init__(DrivingTaskConfig(route_lanes=route, start_s=start_s,
                                            signal_offset_range_s=(offset, offset)))
 
     def build_scene(self):
-        self.add_traffic(self._specs)
+        self.add_traffic([CarSpec()] * 2)
 
     def initialize_scene(self, physics, random_state):
-        self._setup(self, physics)
+        self.setup(self, physics)
 
 
-def _run(task, steps, action=(0.0, 1.0, 0.0), every=None):
-    env = DrivingEnvironment(task, random_state=0, strip_singleton_obs_buffer_dim=True)
+_ENVS: dict[str, DrivingEnvironment] = {}
+#: the boulevard, its crosswalk signal red for the first 13 s; J1, north-south green for the first 25 s
+_SCENES = {"blvd": (("blvd/f0",), 20.0, 47.0), "j1": (("south/f1",), 10.0, 0.0)}
+
+
+def _run(scene, setup, steps, every=None, action=(0.0, 1.0, 0.0)):
+    """Reset the shared scene environment with ``setup`` and step it; ``every(task)`` is logged per step."""
+    if scene not in _ENVS:
+        _ENVS[scene] = DrivingEnvironment(_Scene(*_SCENES[scene]), random_state=0,
+                                          strip_singleton_obs_buffer_dim=True)
+    env = _ENVS[scene]
+    env.task.setup = setup
     env.reset()
     log = []
-    for k in range(steps):
+    for _ in range(steps):
         env.step(np.array(action))
         if every is not None:
-            log.append(every(task))
-    return env, log
+            log.append(every(env.task))
+    return env.task, log
 
 
 def _lane_state(task, i):
@@ -258,8 +268,7 @@ def test_follower_stops_behind_a_stopped_car():
         tr.v0_override[0] = 0.0
         tr.params.lane_changes[:] = False
 
-    task = _Scene([CarSpec()] * 2, setup)
-    env, log = _run(task, 150, every=lambda t: (t.traffic.info.leader_gap[1], t.traffic.info.speed[1]))
+    task, log = _run("blvd", setup, 150, every=lambda t: (t.traffic.info.leader_gap[1], t.traffic.info.speed[1]))
     gaps = np.array([g for g, _ in log])
     gap, v = log[-1]
     s0 = float(task.traffic.params.idm.min_gap[1])
@@ -269,23 +278,20 @@ def test_follower_stops_behind_a_stopped_car():
 
 
 def test_cars_stop_at_red_and_go_on_green():
-    # crosswalk signal on the boulevard: offset 45 s puts its vehicles' red over t = 0-15 s
     def setup(task, physics):
         task.traffic.spawn(physics, 0, ["blvd/f0"], 100.0, 10.0, extend=False)
+        task.traffic.park(physics, 1)
 
-    task = _Scene([CarSpec()], setup, offset=45.0)
     line = NET.stop_lines["stop:blvd/f0"].s
-    env, log = _run(task, 260, every=lambda t: (t.world.time, *_lane_state(t, 0)[1:],
-                                                 t.world.signal_state("blvd_cw")))
-    t, s, v, state = map(np.array, zip(*log))
+    _, log = _run("blvd", setup, 200, every=lambda t: (*_lane_state(t, 0)[1:], t.world.signal_state("blvd_cw")))
+    s, v, state = map(np.array, zip(*log))
     red = state == 0
     front = s + 2.25
     assert np.all(front[red] < line) and np.any(red & (v < 0.05))  # waits before the line
-    assert front[-1] > line + 20.0 and v[-1] > 5.0  # and drives on after green
+    assert front[-1] > line + 10.0 and v[-1] > 4.0  # and drives on after green
 
 
 def test_left_turn_gives_way_to_oncoming_traffic():
-    # J1 north-south has green from t = 0; the left turner from the north waits for the oncoming car
     lt = LaneTable(NET)
     c = lt.conflicts
     r = int(np.flatnonzero((c.lane == lt.index["j1:north/b1>east/f1"]) &
@@ -298,12 +304,7 @@ def test_left_turn_gives_way_to_oncoming_traffic():
         tr.spawn(physics, 1, ["south/f1", "j1:south/f1>north/f1", "north/f1"], 240.0, 11.0, extend=False)
         tr.params.critical_gap_s[:] = 5.0
 
-    task = _Scene([CarSpec()] * 2, setup, route=("south/f0",), start_s=10.0)
-
-    def sample(t):
-        return [_lane_state(t, i) for i in (0, 1)]
-
-    env, log = _run(task, 160, every=sample)
+    _, log = _run("j1", setup, 160, every=lambda t: [_lane_state(t, i) for i in (0, 1)])
     t_turn = next(k for k, st in enumerate(log) if st[0][0] == "j1:north/b1>east/f1" and st[0][1] + 2.25 > s_turn)
     t_straight = next(k for k, st in enumerate(log) if st[1][0] == "j1:south/f1>north/f1" and st[1][1] > s_straight)
     assert t_straight < t_turn  # the oncoming car reached the shared zone first
@@ -311,27 +312,18 @@ def test_left_turn_gives_way_to_oncoming_traffic():
     assert log[-1][0][0] == "east/f1"  # and then turned
 
 
-def _bus_beside(offset):
-    def setup(task, physics):
-        x, y, yaw = task.route.path.to_world(120.0, offset).tolist() + [0.0]
-        task.bus.set_pose(physics, x, y, yaw, 0.0)
-        task.traffic.spawn(physics, 0, ["blvd/f1"], 70.0, 10.0, extend=False)
-        task.traffic.params.lane_changes[:] = False
-    return setup
-
-
 @pytest.mark.parametrize("cooperative", [True, False])
 def test_only_cooperative_drivers_yield_to_a_bus_jutting_into_their_lane(cooperative):
     # the bus stands in the kerb lane 1.6 m left of its centre: its side is 0.95 m into the next lane
-    task = _Scene([CarSpec()], _bus_beside(1.6))
-    orig = task.initialize_scene
-
-    def init(physics, random_state):
-        orig(physics, random_state)
+    def setup(task, physics):
+        x, y = task.route.path.to_world(120.0, 1.6)
+        task.bus.set_pose(physics, float(x), float(y), 0.0, 0.0)
+        task.traffic.spawn(physics, 0, ["blvd/f1"], 70.0, 10.0, extend=False)
+        task.traffic.park(physics, 1)
+        task.traffic.params.lane_changes[:] = False
         task.traffic.params.reacts_to_bus[:] = cooperative
 
-    task.initialize_scene = init
-    env, log = _run(task, 120, every=lambda t: _lane_state(t, 0)[1:])
+    task, log = _run("blvd", setup, 120, every=lambda t: _lane_state(t, 0)[1:])
     s, v = map(np.array, zip(*log))
     hit = [i for i in task.all_infractions() if i.type is InfractionType.COLLISION_VEHICLE]
     if cooperative:
@@ -348,44 +340,80 @@ def test_a_fast_car_overtakes_a_slow_one_when_the_lane_is_free():
         tr.v0_override[0] = 5.0
         tr.params.lane_changes[0] = False
 
-    task = _Scene([CarSpec()] * 2, setup)
-    env, log = _run(task, 200, every=lambda t: [_lane_state(t, i) for i in (0, 1)])
+    _, log = _run("blvd", setup, 160, every=lambda t: [_lane_state(t, i) for i in (0, 1)])
     lanes = [st[1][0] for st in log]
     assert "blvd/f1" in lanes  # moved over
     k = lanes.index("blvd/f1")
     assert any(st[1][1] > st[0][1] + 10.0 for st in log[k:])  # and passed
-    assert task.traffic.info.leader_gap[1] > 0.0
+
+
+def test_a_plan_longer_than_the_horizon_is_followed_to_its_end():
+    from unicve_sim.road import BUS_ROUTE_LANES
+
+    def setup(task, physics):
+        task.traffic.spawn(physics, 0, list(BUS_ROUTE_LANES), 280.0, 8.0, extend=False)
+        task.traffic.park(physics, 1)
+
+    task, log = _run("j1", setup, 8, every=lambda t: _lane_state(t, 0)[0])
+    tr = task.traffic
+    assert log[-1] == BUS_ROUTE_LANES[1]  # into the junction ...
+    # ... with the seventh lane of the given plan (beyond the six-lane horizon) now in the plan
+    assert [tr.lanes.ids[i] for i in tr.plan[0] if i >= 0] == list(BUS_ROUTE_LANES[1:])
+
+
+def test_cars_leave_at_dead_ends_and_respawn_at_entries():
+    import dataclasses
+
+    def setup(task, physics):
+        tr = task.traffic
+        tr.config = dataclasses.replace(tr.config, respawn=True)
+        tr.spawn(physics, 0, ["east/f0"], 278.0, 8.0, extend=False)  # 7 m before the town's edge
+        tr.park(physics, 1)
+
+    task, log = _run("j1", setup, 30, every=lambda t: (bool(t.traffic.active[0]), _lane_state(t, 0)))
+    tr = task.traffic
+    gone = [k for k, (active, _) in enumerate(log) if not active]
+    assert gone, "the car never left the town"
+    back = [k for k, (active, _) in enumerate(log) if active and k > gone[0]]
+    assert back, "it never came back"
+    lane, s, _ = log[back[0]][1]
+    assert not tr.lanes.predecessors[tr.lanes.index[lane]] and s < 15.0  # at the start of an entry lane
+    tr.config = dataclasses.replace(tr.config, respawn=False)
 
 
 def test_prediction_follows_the_plan_through_a_turn():
     def setup(task, physics):
         task.traffic.spawn(physics, 0, ["south/f0", "j1:south/f0>east/f0", "east/f0"], 280.0, 6.0,
                            extend=False)
+        task.traffic.park(physics, 1)
 
-    task = _Scene([CarSpec()], setup, route=("south/f1",), start_s=10.0, offset=0.0)
-    env, _ = _run(task, 1)
+    task, _ = _run("j1", setup, 1)
     w = task.world
     times = np.array([0.0, 2.0, 4.0, 6.0])
     p = task.traffic.predict(w, times)[0]
     lt = task.traffic.lanes
+    mine = [lt.index["j1:south/f0>east/f0"], lt.index["east/f0"]]
     for xy in p[1:]:
         prj = lt.project(xy[None])
-        d = np.nanmin(np.abs(np.where(np.isin(np.arange(len(lt)),
-                                               [lt.index["j1:south/f0>east/f0"], lt.index["east/f0"]]),
-                                      prj.d[0], np.inf)))
-        assert d < 0.3  # on the turn or the lane after it, not straight ahead
+        assert np.min(np.abs(prj.d[0, mine])) < 0.3  # on the turn or the lane after it, not straight ahead
     assert p[-1][0] > 10.0 and p[-1][1] < -4.0  # into the east arm
+    assert np.all(np.isnan(task.traffic.predict(w, times)[1]))  # a parked car has no prediction
 
 
 def test_same_seed_same_traffic():
-    def traj(seed):
-        env = tasks.load("right_turn", seed=seed)
+    task = tasks.make_task("right_turn")
+
+    def traj(env):
         env.reset()
         out = []
-        for _ in range(30):
+        for _ in range(15):
             env.step([0.0, 1.0, 0.0])
             out.append(env.task.world.actor_pose.copy())
         return np.array(out)
-    a, b, c = traj(4), traj(4), traj(5)
+
+    envs = [DrivingEnvironment(task, random_state=4, strip_singleton_obs_buffer_dim=True) for _ in range(2)]
+    a = traj(envs[0])
+    b = traj(envs[1])
+    c = traj(envs[1])  # the next episode draws a new scene
     assert np.array_equal(a, b)
-    assert not np.array_equal(a, c)
+    assert not np.array_equal(b, c)

@@ -253,11 +253,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("demo", help="render the main demo video and print its metrics")
     s.add_argument("--out", default="out/demo")
-    s.add_argument("--task", default="free_drive")
-    s.add_argument("--driver", default="pure_pursuit")
+    s.add_argument("--task", default="bus_route")
+    s.add_argument("--driver", default="expert")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--max-steps", type=int, default=None, help="stop early (for a quick look)")
-    s.add_argument("--layout", default="chase", choices=VIDEO_LAYOUTS)
+    s.add_argument("--layout", default="mosaic", choices=VIDEO_LAYOUTS)
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")

@@ -90,3 +90,14 @@ class CrowdTask(ScenarioTask):
 
     def make_scenarios(self):
         return [Crowd(0.0, self.route.length, *self._sizes)]
+
+
+def crowd_environment(n_cars: int = 10, n_pedestrians: int = 6, seed: int | None = 0,
+                      time_limit: float = float("inf"), **options):
+    """A :class:`~unicve_sim.env.DrivingEnvironment` of the crowd task (it is not in the task registry:
+    its sizes are constructor arguments); ``options`` go to :meth:`CrowdTask.default_config`."""
+    from unicve_sim.env import DrivingEnvironment
+
+    task = CrowdTask(CrowdTask.default_config(**options), n_cars=n_cars, n_pedestrians=n_pedestrians)
+    return DrivingEnvironment(task, time_limit=time_limit, random_state=seed, strip_singleton_obs_buffer_dim=True,
+                              raise_exception_on_physics_error=True)

@@ -130,6 +130,9 @@ class LaneTable:
         self.signalised = np.array([network.junctions[j].signalised if j in network.junctions else False
                                     for j in junctions], dtype=bool)
         self.cos_h0, self.sin_h0 = np.cos(self.h0), np.sin(self.h0)
+        # pose_at's lookups in one gather: segment starts (inf past a lane's last segment) and constants
+        self._seg_start = np.where(self.valid[:, 1:], self.s0[:, 1:], np.inf)
+        self._seg_table = np.stack([self.x0, self.y0, self.h0, self.k, self.s0, self.cos_h0, self.sin_h0], axis=-1)
         self.any_arc = np.any(np.abs(self.k) > 1e-12, axis=1)
         self.end_x, self.end_y, _ = _point_on(self.x0, self.y0, self.h0, self.k, self.seg_len)
         lo, hi = [], []
@@ -222,22 +225,31 @@ class LaneTable:
         lane = np.asarray(lane, dtype=int)
         s = np.asarray(s, dtype=float)
         lane, s = np.broadcast_arrays(lane, s)
-        length = self.length[lane]
-        sc = np.minimum(np.maximum(s, 0.0), length)
-        seg = np.sum((sc[..., None] >= self.s0[lane][..., 1:]) & self.valid[lane][..., 1:], axis=-1)
-        x0, y0, h0 = self.x0[lane, seg], self.y0[lane, seg], self.h0[lane, seg]
-        x, y, h = _point_on(x0, y0, h0, self.k[lane, seg], sc - self.s0[lane, seg])
+        sc = np.minimum(np.maximum(s, 0.0), self.length[lane])
+        seg = np.sum(sc[..., None] >= self._seg_start[lane], axis=-1)
+        tab = self._seg_table[lane, seg]  # (..., 7): x0, y0, h0, k, s0, cos h0, sin h0
+        x0, y0, h0, k = tab[..., 0], tab[..., 1], tab[..., 2], tab[..., 3]
+        ds = sc - tab[..., 4]
+        # _point_on with the segment's cos/sin of h0 looked up instead of recomputed (same values)
+        h = h0 + k * ds
+        small = np.abs(k) < 1e-12
+        ks = np.where(small, 1.0, k)
+        ch, sh = np.cos(h), np.sin(h)
+        x = np.where(small, x0 + ds * tab[..., 5], x0 + (sh - tab[..., 6]) / ks)
+        y = np.where(small, y0 + ds * tab[..., 6], y0 - (ch - tab[..., 5]) / ks)
         extra = s - sc  # beyond either end: along the end tangent
-        x = x + extra * np.cos(h)
-        y = y + extra * np.sin(h)
-        return np.stack([x, y, np.mod(h + np.pi, TWO_PI) - np.pi], axis=-1)
+        out = np.empty(s.shape + (3,))
+        out[..., 0] = x + extra * ch
+        out[..., 1] = y + extra * sh
+        out[..., 2] = np.mod(h + np.pi, TWO_PI) - np.pi
+        return out
 
     def curvature_at(self, lane: np.ndarray, s: np.ndarray) -> np.ndarray:
         lane = np.asarray(lane, dtype=int)
         s = np.asarray(s, dtype=float)
         lane, s = np.broadcast_arrays(lane, s)
         sc = np.minimum(np.maximum(s, 0.0), self.length[lane])
-        seg = np.sum((sc[..., None] >= self.s0[lane][..., 1:]) & self.valid[lane][..., 1:], axis=-1)
+        seg = np.sum(sc[..., None] >= self._seg_start[lane], axis=-1)
         on = (s >= 0) & (s <= self.length[lane])
         return np.where(on, self.k[lane, seg], 0.0)
 

@@ -22,8 +22,11 @@ the fleet (pairwise quantities are ``(vehicles, actors)`` arrays, never Python l
   that decays to the new lane over ``lane_change_s``.
 * **MOBIL** (``mobil.py``) on multi-lane roads, only to lanes that still lead where the plan goes.
 * **The bus.** ``reacts_to_bus`` drivers (cooperative) see the bus like any actor: as a leader as soon as
-  it overlaps their lane (so they let it merge in), and they give way to it at conflicts. Aggressive
-  drivers treat it as a leader only once its centre is inside their lane and ignore it at conflicts.
+  it overlaps their lane (so they let it merge in), and they give way to it at conflicts, judged with a
+  wider conflict table (the bus's body sweeps outside its path in turns). Aggressive drivers treat it
+  as a leader only once its centre is inside their lane and ignore it at conflicts.
+* **Leaving and entering.** A vehicle whose plan ends at a dead end (the town's edge) is parked; with
+  ``TrafficConfig.respawn`` it re-enters at a free entry lane after ``RESPAWN_DELAY_S``.
 
 Per-vehicle parameters (:func:`sample_driver_params`, from a seeded generator; literature ranges):
 desired speed factor 0.9-1.1 x the speed limit, time headway 1.2-1.8 s, minimum gap 1.5-2.5 m,
@@ -36,6 +39,7 @@ politeness 0-0.1, safe deceleration 4.5-5.5, critical gap 3-4 s.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -56,6 +60,8 @@ _TABLES: dict[int, tuple[RoadNetwork, LaneTable]] = {}
 #: Centre lines closer than this share space with the bus: its half width, the outward sweep of its front
 #: corner in a 10 m turn (~1.3 m), a car's half width and a margin.
 BUS_CONFLICT_DISTANCE_M = 3.9
+#: A vehicle that left the town waits this long before it may re-enter (with ``respawn``).
+RESPAWN_DELAY_S = 2.0
 #: Vehicles weigh lane changes every MOBIL_PERIOD control steps (0.5 s).
 MOBIL_PERIOD = 5
 #: Distances ahead (m) at which lane limits and curvature are read for the desired speed.
@@ -107,7 +113,7 @@ def sample_driver_params(rng: np.random.Generator, n: int, aggressive_fraction: 
                          aggressive: np.ndarray | None = None) -> DriverParams:
     """Draw ``n`` drivers; a driver is aggressive with probability ``aggressive_fraction`` (or as given)."""
     if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy Generator, got {type(rng).__name__}")
+        raise ValueError(f"rng must be a numpy Generator, got {type(rng).__name__}")  # noqa: TRY004
     if not 0.0 <= aggressive_fraction <= 1.0:
         raise ValueError(f"aggressive_fraction must be in [0, 1], got {aggressive_fraction!r}")
     if n < 0:
@@ -201,9 +207,7 @@ class TrafficController:
         route_conn = self._route_lanes[self.lanes.is_connector[self._route_lanes]] if len(self._route_lanes) \
             else np.zeros(0, int)
         bus = self.lanes.conflicts_within(BUS_CONFLICT_DISTANCE_M, route_conn)
-        keep = np.isin(bus.other_lane, route_conn)
-        self._bus_conflicts = ConflictTable(*(getattr(bus, f)[keep] for f in ("lane", "s", "other_lane", "other_s",
-                                                                             "yields", "other_yields", "junction")))
+        self._bus_conflicts = _rows(bus, np.isin(bus.other_lane, route_conn))
         self._group_index: np.ndarray | None = None
         self._rng = np.random.default_rng(0)
         self.set_params(sample_driver_params(np.random.default_rng(0), n))
@@ -225,14 +229,16 @@ class TrafficController:
         self.accel_override = np.full(n, np.nan)
         self.stopped_at_sign = np.full(n, -1, dtype=int)
         self.respawn_timer = np.zeros(n)
+        self._queued: list[list[int]] = [[] for _ in range(n)]  # plan lanes beyond the plan's horizon
         self._steps = 0
+        self._info_time = -np.inf
         self._offset: int | None = None
         self.info: StepInfo | None = None
 
     def reset(self, physics, rng: np.random.Generator, params: DriverParams | None = None) -> None:
         """New episode: every vehicle parked and inactive; draws for plans and respawns use ``rng``."""
         if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng must be a numpy Generator, got {type(rng).__name__}")
+            raise ValueError(f"rng must be a numpy Generator, got {type(rng).__name__}")  # noqa: TRY004
         self._rng = rng
         self.set_params(params if params is not None else sample_driver_params(rng, self.n))
         self._reset_state()
@@ -245,7 +251,6 @@ class TrafficController:
             raise ValueError(f"params are for {len(params)} vehicles, the fleet has {self.n}")
         self.params = params
         self._idm = IDMArrays.of(params.idm)
-        self._idm_col = IDMArrays.of(params.idm, column=True)
 
     def spawn(self, physics, index: int, plan: Sequence[str], s: float, speed: float, d: float = 0.0,
               extend: bool = True) -> None:
@@ -256,7 +261,7 @@ class TrafficController:
         if len(plan) == 0:
             raise ValueError("spawn needs a plan of at least one lane")
         ids = [self.lanes.lane_index(x) for x in plan]
-        for a, b in zip(ids[:-1], ids[1:]):
+        for a, b in itertools.pairwise(ids):
             if b not in self.lanes.successors[a]:
                 raise ValueError(f"plan lane {self.lanes.ids[b]!r} does not follow {self.lanes.ids[a]!r}")
         if not (np.isfinite(s) and np.isfinite(speed) and np.isfinite(d)) or speed < 0:
@@ -266,6 +271,7 @@ class TrafficController:
             raise ValueError(f"spawn s={s!r} outside lane {plan[0]!r} (length {L0:.1f} m)")
         self.plan[index] = -1
         self.plan[index, :min(len(ids), self.K)] = ids[:self.K]
+        self._queued[index] = ids[self.K:]
         self.extend[index] = bool(extend)
         self._extend_plans(np.array([index]))
         self._refresh_plan_start(np.array([index]))
@@ -282,7 +288,10 @@ class TrafficController:
         self.accel_override[index] = np.nan
 
     def park(self, physics, index) -> None:
+        """Take vehicles out of the town (inactive, stopped, far away) until spawned again."""
         idx = np.atleast_1d(np.asarray(index, dtype=int))
+        for i in idx:
+            self._queued[int(i)] = []
         self.active[idx] = False
         self.plan[idx] = -1
         self.plan_start[idx] = np.inf
@@ -307,13 +316,18 @@ class TrafficController:
         self.plan_start[idx] = np.where(p >= 0, start, np.inf)
 
     def _extend_plans(self, idx: np.ndarray) -> None:
-        """Fill free plan slots with successors drawn by turn weight (one Python step per new lane)."""
+        """Fill free plan slots: first the rest of the plan given at spawn, then (``extend``) successors
+        drawn by turn weight (one Python step per new lane)."""
         lt, w = self.lanes, self.config.turn_weights
         for i in idx:
-            if not self.extend[i]:
-                continue
             row = self.plan[i]
             k = int(np.sum(row >= 0))
+            queue = self._queued[i]
+            while 0 < k < self.K and queue:
+                row[k] = queue.pop(0)
+                k += 1
+            if not self.extend[i]:
+                continue
             while 0 < k < self.K:
                 succ = lt.successors[row[k - 1]]
                 if not succ:
@@ -329,9 +343,8 @@ class TrafficController:
         """(lane, s on it) of the points ``dist (len(idx), m)`` ahead of the plan start, per vehicle."""
         start = self.plan_start[idx]  # (k, K)
         col = np.sum(dist[..., None] >= start[:, None, 1:], axis=-1)  # inf slots never counted
-        lane = np.take_along_axis(self.plan[idx], col, axis=1)
-        s = dist - np.take_along_axis(start, col, axis=1)
-        return lane, s
+        rows = np.arange(len(idx))[:, None]
+        return self.plan[idx][rows, col], dist - start[rows, col]
 
     # -- the step -------------------------------------------------------------------------------------------
     def step(self, physics, world: WorldState) -> StepInfo:
@@ -383,6 +396,7 @@ class TrafficController:
                                                         - 0.5 * length)
         if gone.any():
             self.park(physics, np.flatnonzero(gone))
+            self.respawn_timer[gone] = RESPAWN_DELAY_S
             a_active[fleet_ag] = self.active
 
         # every agent on the lanes near it; occupancy from footprint and heading
@@ -470,6 +484,7 @@ class TrafficController:
 
         lead_idx = np.where(lead == 0, -2, lead - 1)
         has = np.isfinite(lead_gap) & self.active
+        self._info_time = world.time
         self.info = StepInfo(speed=v, accel=accel, leader_gap=np.where(has, lead_gap, np.inf),
                              leader=np.where(has, lead_idx, -1), stop_gap=stop_gap, yield_gap=yield_gap,
                              lane=self.plan[:, 0].copy(), lane_s=s_i, lane_d=d_i)
@@ -518,8 +533,11 @@ class TrafficController:
         P = self.params
         n = self.n
         v_o = np.maximum(a_speed[fleet_ag], 0.0)
-        # other vehicles of the fleet, along their plans
-        cf = self.lanes.conflicts
+        # other vehicles of the fleet, along their plans (only rows some vehicle's plan has)
+        in_plan = np.zeros(len(self.lanes) + 1, bool)  # index -1 (empty plan slot) lands on the spare slot
+        in_plan[self.plan[self.active]] = True
+        in_plan[-1] = False
+        cf = _rows(self.lanes.conflicts, in_plan[self.lanes.conflicts.lane])
         out = np.full(n, np.inf)
         if len(cf):
             D_oth = self._plan_distance(cf.other_lane, cf.other_s, s_i)
@@ -527,12 +545,12 @@ class TrafficController:
             on = self.plan[:, 0:1] == cf.other_lane[None, :]
             out = self._yield_gaps(cf, s_i, v, length, D_oth, on, length, v_o, np.ones(n, bool), exclude_self=True)
         # the bus along its route, with the wider table its swept path needs (only cooperative drivers)
-        cb = self._bus_conflicts
+        cb = _rows(self._bus_conflicts, in_plan[self._bus_conflicts.lane])
         if len(cb) and P.reacts_to_bus.any():
             s_e = world.route_s + 0.5 * self.ego.length - self.ego.rear_overhang
             m = self._route_lanes[:, None] == cb.other_lane[None, :]
             D_e = np.where(m, self._route_s0[:, None] + cb.other_s[None, :], np.inf).min(axis=0) - s_e
-            j = int(np.clip(np.searchsorted(self._route_s0, s_e, side="right") - 1, 0, len(self._route_lanes) - 1))
+            j = min(max(int(np.searchsorted(self._route_s0, s_e, side="right")) - 1, 0), len(self._route_lanes) - 1)
             on_e = self._route_lanes[j] == cb.other_lane
             g = self._yield_gaps(cb, s_i, v, length, D_e[None, :], on_e[None, :], np.array([self.ego.length]),
                                  np.array([max(world.ego_speed, 0.0)]), P.reacts_to_bus, exclude_self=False)
@@ -676,6 +694,7 @@ class TrafficController:
         return (cand, lt.road[after]) in self._continuation
 
     def _change_lane(self, i: int, cand: int, d_new: float) -> None:
+        """Switch vehicle ``i`` to lane ``cand`` (a neighbour); it slides over along a cosine offset."""
         lt = self.lanes
         old = self.plan[i, 0]
         nxt = self.plan[i, 1]
@@ -687,6 +706,10 @@ class TrafficController:
             rest = [x for x in self.plan[i, 3:] if x >= 0]
             if lane == self.plan[i, 2]:
                 row[3:3 + len(rest)] = rest
+            else:
+                self._queued[i] = []  # the given plan went on from another lane
+        else:
+            self._queued[i] = []
         self.plan[i] = row
         self._extend_plans(np.array([i]))
         self._refresh_plan_start(np.array([i]))
@@ -750,7 +773,11 @@ class TrafficController:
         pose = world.actor_pose[off:off + self.n]
         vel = world.actor_velocity[off:off + self.n]
         speed = np.maximum(vel[:, 0] * np.cos(pose[:, 2]) + vel[:, 1] * np.sin(pose[:, 2]), 0.0)
-        s_i, _, _ = self.lanes.project_on(pose[act, :2], self.plan[act, 0])
+        if self.info is not None and abs(world.time - self._info_time - CONTROL_TIMESTEP) < 1e-6:
+            # the snapshot after this controller's step: where it put each car, moved on by one step
+            s_i = self.info.lane_s[act] + speed[act] * CONTROL_TIMESTEP
+        else:
+            s_i, _, _ = self.lanes.project_on(pose[act, :2], self.plan[act, 0])
         travel = speed[act, None] * times[None, :]
         if self.info is not None and len(self.info.stop_gap) == self.n:
             # a vehicle that is stopping for a red light or a yield point stops there
@@ -760,6 +787,12 @@ class TrafficController:
         p = self.lanes.pose_at(np.maximum(lane, 0), s)
         out[act] = p[..., :2]
         return out
+
+
+def _rows(table: ConflictTable, keep: np.ndarray) -> ConflictTable:
+    """The rows ``keep`` (mask or indices) of a conflict table."""
+    return ConflictTable(*(getattr(table, f)[keep] for f in ("lane", "s", "other_lane", "other_s", "yields",
+                                                            "other_yields", "junction")))
 
 
 __all__ = ["DriverParams", "EgoGeometry", "StepInfo", "TrafficConfig", "TrafficController", "lane_table",

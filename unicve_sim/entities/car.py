@@ -6,7 +6,8 @@ transmissions, so the commands are body-frame forward and lateral speeds), and o
 A behaviour commands ``[forward speed, yaw rate]`` (a kinematic bicycle) and a lateral speed of zero;
 the actuators' force limits play the tyres, so the vehicle has finite mass: the bus can shove it, it
 can shove another car, and every contact is a MuJoCo contact. With no roll, pitch or heave dofs and
-one box collision geom (held clear of the ground) a vehicle costs a few microseconds per physics step.
+one box collision geom (held clear of the ground) a vehicle costs about 2-3.5 us per physics step
+(measured: 40 cars in the town, ``tests/test_traffic.py::test_physics_cost_per_car_is_small``).
 
 Geom names start with ``vehicle_`` and the model names ``vehicle_<kind>_<index>``, so the semantic
 classifier (``unicve_sim.constants.semantic_of_geom_name``) labels every part VEHICLE; all geoms sit

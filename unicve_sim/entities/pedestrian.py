@@ -21,6 +21,17 @@ order, read from MuJoCo after kinematics. Geoms
 have ``contype=4, conaffinity=1``: they touch everything of the default class (ground, bus, cars) but
 never each other, so limbs may cross the trunk without self-collision and pedestrians do not push
 one another. Attach with ``arena.attach(pedestrian)`` (a fixed frame, not ``add_free_entity``).
+
+A *scripted* pedestrian does not touch the static world (the geoms of the world body: ground,
+buildings, poles); vehicles, obstacles and anything else on a body of its own still collide with it,
+and a *released* ragdoll touches the static world again, so it falls and lands. Why: gravity
+compensation and the root springs carry the scripted body, so ground contact only drags its feet,
+and testing 15 limb bodies against the world body's tree of ~120 static geoms (plus the feet's
+contact rows in the solver) cost more than the pedestrian's whole dynamics (6 pedestrians: ~200 of
+~400 us per physics step). It is done at the body level of the compiled model, which MuJoCo checks
+before any geom pair (``body_contype``: the world body drops the bit only pedestrian-class bodies
+match, a ragdoll's bodies gain the world's bit); geom bits are unchanged. If another body relied on
+that bit to touch the world, the world is left as it is (pedestrians then touch it, as before).
 """
 
 from __future__ import annotations
@@ -53,6 +64,10 @@ __all__ = ["BodyProportions", "Pedestrian", "PedestrianAppearance", "PedestrianG
 #: contact bits: touch default-class geoms (bit 0) but not other pedestrian geoms (bit 2 only).
 CONTYPE = 4
 CONAFFINITY = 1
+#: the world body (static geoms) in the compiled model
+WORLD_BODY = 0
+#: up to this many contacts ``hit_by`` scans them in Python (cheaper than numpy's per-call overhead)
+SMALL_CONTACT_COUNT = 48
 #: servo bandwidth (rad/s) and damping ratio used to size each joint's kp/kv from its inertia.
 SERVO_OMEGA = 30.0
 SERVO_ZETA = 1.0
@@ -62,8 +77,11 @@ RAGDOLL_DAMPING = 0.05
 #: a soft weld with a 50 ms time constant.
 ROOT_OMEGA = 20.0
 ROOT_ZETA = 1.0
-#: steps of motion computed at once (vectorised), then played back one physics step at a time.
+#: steps of motion computed at once (vectorised), then played back one physics step at a time. A block
+#: costs about the same for 10 or 1000 steps (numpy call overhead), so while the motion and heading stay
+#: unchanged each new block is twice as long as the last, up to MAX_BLOCK_STEPS.
 BLOCK_STEPS = 200
+MAX_BLOCK_STEPS = 1600
 #: feed-forward lead (s): a spring k and damper b on absolute velocity trail a target moving at v by
 #: (b / k) v = (2 zeta / omega) v; commanding the target that far ahead cancels it.
 ROOT_LEAD = 2.0 * ROOT_ZETA / ROOT_OMEGA
@@ -135,7 +153,8 @@ class _Handles:
         self.all_geoms = np.sort(np.append(self.geoms, int(b(ped._hair).element_id)))
         self.mine = np.zeros(int(m.ngeom) + 1, dtype=bool)  # last slot: geom id -1 (flex contacts)
         self.mine[self.geoms] = True
-        self.watch_masks: dict[int, tuple[np.ndarray, Any]] = {}
+        self.mine_set = frozenset(self.geoms.tolist())
+        self.watch_masks: dict[int, tuple[np.ndarray, Any, frozenset]] = {}
         self.bodies = np.asarray(b(ped._bodies).element_id)
         self.act = np.asarray(b(ped._actuators).element_id)
         root = b(ped._root_joints)
@@ -171,6 +190,26 @@ class _Handles:
         self.gravcomp0 = np.array(m.body_gravcomp[self.bodies])
         self.stiffness0 = np.array(m.jnt_stiffness[self.root_joints])
         self.damping0 = np.array(m.dof_damping[self.root_dof])
+        self.body_contype0 = np.array(m.body_contype[self.bodies])
+        self.world_masked = _mask_static_world(m)
+
+
+def _mask_static_world(m: Any) -> bool:
+    """Keep scripted pedestrians and the static world apart at the body level (see the module
+    docstring): clear the world body's contype bits that pedestrian-class bodies match, unless a body
+    of another class would lose its contact with the world. Returns whether the world is masked."""
+    world_ct, world_ca = int(m.body_contype[WORLD_BODY]), int(m.body_conaffinity[WORLD_BODY])
+    if not world_ct & CONAFFINITY:
+        return True  # masked already (by another pedestrian of this model)
+    masked_ct = world_ct & ~CONAFFINITY
+    ct, ca = np.asarray(m.body_contype[1:]), np.asarray(m.body_conaffinity[1:])
+    pedestrian_class = ct == CONTYPE  # scripted pedestrian bodies (ragdolls carry the world's bit too)
+    before = ((world_ct & ca) != 0) | ((ct & world_ca) != 0)
+    after = ((masked_ct & ca) != 0) | ((ct & world_ca) != 0)
+    if np.any(before & ~after & ~pedestrian_class):
+        return False
+    m.body_contype[WORLD_BODY] = masked_ct
+    return True
 
 
 class Pedestrian(composer.Entity):
@@ -647,7 +686,8 @@ class Pedestrian(composer.Entity):
         """Move the root springs' rest pose and the servo targets to where the motion has them at ``time``.
 
         Called before every physics step (``before_substep``). The motion is evaluated for
-        ``BLOCK_STEPS`` steps at once and played back; a new motion or heading starts a new block.
+        ``BLOCK_STEPS`` steps at once and played back (longer blocks while nothing changes, see
+        ``MAX_BLOCK_STEPS``); a new motion or heading starts a new block.
         """
         if self._released:
             return
@@ -656,12 +696,14 @@ class Pedestrian(composer.Entity):
         k = -1
         if blk is not None:
             k = round((time - blk["t0"]) / blk["dt"])
-        if blk is None or not 0 <= k < BLOCK_STEPS:
+        if blk is None or not 0 <= k < blk["n"]:
             if h.model_ptr is not physics.model.ptr or h.data_ptr is not physics.data.ptr:
                 self._last_physics = None  # recompiled outside composer: rebuild the handles
                 h = self._handles(physics)
+            # an expired block of an unchanged motion: the next one is longer; after a change, short
+            n = BLOCK_STEPS if blk is None or k < 0 else min(2 * blk["n"], MAX_BLOCK_STEPS)
             self._sync_root()
-            blk = self._compute_block(h, time, h.timestep)
+            blk = self._compute_block(h, time, h.timestep, n)
             k = 0
         h.qpos_spring[h.root_qpos] = blk["root_cmd"][k]
         h.ctrl[h.act_index] = blk["ctrl"][k]
@@ -691,8 +733,7 @@ class Pedestrian(composer.Entity):
             speed=mix(old.speed, pose.speed),
         )
 
-    def _compute_block(self, h: _Handles, time: float, dt: float) -> dict[str, Any]:
-        n = BLOCK_STEPS
+    def _compute_block(self, h: _Handles, time: float, dt: float, n: int = BLOCK_STEPS) -> dict[str, Any]:
         # one step before and after the block, for central-difference velocities (feed-forward)
         steps = np.arange(-1, n + 1)
         t = time + dt * steps
@@ -722,6 +763,7 @@ class Pedestrian(composer.Entity):
         blk = {
             "t0": time,
             "dt": dt,
+            "n": n,
             "ctrl": ctrl,
             "root_cmd": self._root_qpos(h, pos_cmd, quat_cmd),
             "root_xy": root[1:-1],
@@ -781,6 +823,8 @@ class Pedestrian(composer.Entity):
         m.actuator_gainprm[h.act, 0] = 0.0
         m.actuator_biasprm[h.act, 1] = 0.0
         m.actuator_biasprm[h.act, 2] = RAGDOLL_DAMPING * h.bias0[:, 2]
+        # a ragdoll touches the static world again (it falls and lands): give its bodies the world's bit
+        m.body_contype[h.bodies] = np.where(h.body_contype0 != 0, h.body_contype0 | CONAFFINITY, 0)
         self._released = True
 
     def restore(self, physics) -> None:
@@ -792,6 +836,7 @@ class Pedestrian(composer.Entity):
         m.body_gravcomp[h.bodies] = h.gravcomp0
         m.actuator_gainprm[h.act, 0] = h.gain0
         m.actuator_biasprm[h.act, :3] = h.bias0
+        m.body_contype[h.bodies] = h.body_contype0
         self._released = False
         self._block = None
 
@@ -819,8 +864,14 @@ class Pedestrian(composer.Entity):
                 raise ValueError(f"other_geom_ids out of range [0, {len(h.mine) - 1}): {other.tolist()}")
             mask = np.zeros(len(h.mine), dtype=bool)  # last slot: index -1 (flex contacts) is never ours
             mask[other] = True
-            theirs = (mask, other_geom_ids)
+            theirs = (mask, other_geom_ids, frozenset(other.tolist()))
             h.watch_masks[id(other_geom_ids)] = theirs
+        if n <= SMALL_CONTACT_COUNT:  # the common case (a few tyre contacts): set lookups, no numpy calls
+            mine, other_set = h.mine_set, theirs[2]
+            for a, b in d.contact.geom[:n].tolist():
+                if (a in mine and b in other_set) or (b in mine and a in other_set):
+                    return True
+            return False
         g1 = d.contact.geom1[:n]
         g2 = d.contact.geom2[:n]
         mine, other_mask = h.mine, theirs[0]
@@ -881,12 +932,24 @@ class PedestrianGroup:
         if len(set(names)) != len(names):
             raise ValueError(f"pedestrian names must be unique, got {names}")
         self.names = tuple(names)
+        self._size = np.array([(0.3, 2.0 * p.body.shoulder_half_width + 0.1) for p in self.pedestrians]).reshape(-1, 2)
+        self._index: tuple | None = None  # (handles, pelvis ids, root dofs, frame rotations) of one model
 
     def read(self, physics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every pedestrian's ``pelvis_pose``, ``velocity`` and footprint, gathered in one pass."""
         n = len(self.pedestrians)
-        pose, vel, size = np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 2))
-        for i, p in enumerate(self.pedestrians):
-            pose[i] = p.pelvis_pose(physics)
-            vel[i] = p.velocity(physics)
-            size[i] = (0.3, 2.0 * p.body.shoulder_half_width + 0.1)
-        return pose, vel, size
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 2))
+        hs = [p._handles(physics) for p in self.pedestrians]
+        idx = self._index
+        if idx is None or any(a is not b for a, b in zip(idx[0], hs)):
+            pelvis = np.array([h.pelvis for h in hs])
+            dofs = np.array([h.root_dof.start for h in hs])[:, None] + np.arange(3)
+            idx = self._index = (hs, pelvis, dofs, np.stack([h.frame_rot for h in hs]))
+        _, pelvis, dofs, rot = idx
+        d = hs[0].data_ptr
+        pos = d.xpos[pelvis]
+        mat = d.xmat[pelvis]
+        pose = np.column_stack([pos[:, 0], pos[:, 1], np.arctan2(mat[:, 3], mat[:, 0])])
+        vel = np.einsum("pij,pj->pi", rot[:, :2], d.qvel[dofs])
+        return pose, vel, self._size.copy()

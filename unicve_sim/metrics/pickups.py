@@ -169,7 +169,7 @@ class PickupMonitor:
             "missed_pickups": int(self.missed.sum()),
             "unneeded_stops": sum(1 for e in self.events if e.kind == "unneeded_stop"),
             "pickup_success": bool(req.sum() == picked.sum()) if req.any() else None,
-            "time_to_pickup_s": [float(x) for x in ttp],
+            "time_to_pickup_s": [round(float(x), 3) for x in ttp],
         }
 
 

@@ -164,8 +164,9 @@ class YieldMonitor:
             self._close_halt()
 
     def _halt_record(self, h: dict) -> dict:
-        rec = {k: h[k] for k in ("start_s", "end_s", "distance_m", "yielded")}
-        rec["waited_s"] = h["end_s"] - h["start_s"]
+        rec = {k: round(h[k], 3) for k in ("start_s", "end_s", "distance_m")}
+        rec["yielded"] = h["yielded"]
+        rec["waited_s"] = round(h["end_s"] - h["start_s"], 3)
         return rec
 
     def summary(self) -> dict:
@@ -178,9 +179,9 @@ class YieldMonitor:
             "yield_failures": sum(1 for e in self.events if e.kind == "yield_failure"),
             "unneeded_stops": sum(1 for e in self.events if e.kind == "unneeded_stop"),
             "stop_distance_m": yields[0]["distance_m"] if yields else None,
-            "yield_wait_s": sum(h["waited_s"] for h in yields),
+            "yield_wait_s": round(sum(h["waited_s"] for h in yields), 3),
             "halts": [dict(h) for h in halts],
-            "entered_at_s": self.entered_at,
+            "entered_at_s": None if self.entered_at is None else round(self.entered_at, 3),
         }
 
 

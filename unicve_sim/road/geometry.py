@@ -7,6 +7,8 @@ project many vehicles in one call.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -17,6 +19,9 @@ TWO_PI = 2.0 * np.pi
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap to (-pi, pi]."""
+    if isinstance(a, (float, int)):  # scalars: the same arithmetic without numpy's per-call overhead
+        w = (float(a) + math.pi) % TWO_PI - math.pi
+        return w + TWO_PI if w <= -math.pi else w
     w = np.mod(np.asarray(a) + np.pi, TWO_PI) - np.pi
     w = np.where(w <= -np.pi, w + TWO_PI, w)
     return float(w) if np.ndim(w) == 0 else w
@@ -100,6 +105,17 @@ class Path:
         self._k = np.array([s.curvature for s in segments])
         self._s0 = np.concatenate([[0.0], np.cumsum(self._len)[:-1]])
         self.length = float(self._len.sum())
+        # per-segment constants of the projection, one row per segment (indexed once per query)
+        c, sn = np.cos(self._h0), np.sin(self._h0)
+        is_arc = np.abs(self._k) > 1e-12
+        kk = np.where(is_arc, self._k, 1.0)
+        ex, ey, _ = _point_on(self._x0, self._y0, self._h0, self._k, self._len)
+        self._proj = np.column_stack([self._x0, self._y0, self._h0, self._len, self._k, self._s0, c, sn, kk,
+                                      self._x0 - sn / kk, self._y0 + c / kk, self._h0 - np.sign(kk) * np.pi / 2.0,
+                                      ex, ey])
+        self._is_arc = is_arc
+        self._rows = [tuple(float(v) for v in row) + (bool(arc),) for row, arc in zip(self._proj, is_arc)]
+        self._s0_list = self._s0.tolist()
 
     # -- construction helpers -------------------------------------------------------------------
     @classmethod
@@ -130,17 +146,27 @@ class Path:
 
     # -- queries ----------------------------------------------------------------------------------
     def _segment_index(self, s: np.ndarray) -> np.ndarray:
-        return np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self.segments) - 1)
+        # np.minimum/np.maximum: np.clip's Python wrapper costs more than the work on these small arrays
+        return np.minimum(np.maximum(np.searchsorted(self._s0, s, side="right") - 1, 0), len(self.segments) - 1)
 
     def pose_at(self, s: np.ndarray | float) -> np.ndarray:
         """(…, 3) array of x, y, heading at arc length ``s`` (clipped to the path)."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        s = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
         i = self._segment_index(s)
-        x, y, h = _point_on(self._x0[i], self._y0[i], self._h0[i], self._k[i], s - self._s0[i])
-        return np.stack([x, y, wrap_angle(h)], axis=-1)
+        table = self._proj[i]  # the segment constants of every query, one gather
+        x0, y0, h0, k, s0, c, sn, kk = (table[..., j] for j in (0, 1, 2, 4, 5, 6, 7, 8))
+        ds = s - s0
+        h = h0 + k * ds
+        arc = self._is_arc[i]
+        out = np.empty(np.shape(s) + (3,))
+        out[..., 0] = np.where(arc, x0 + (np.sin(h) - sn) / kk, x0 + ds * c)
+        out[..., 1] = np.where(arc, y0 - (np.cos(h) - c) / kk, y0 + ds * sn)
+        w = np.mod(h + np.pi, TWO_PI) - np.pi
+        out[..., 2] = np.where(w <= -np.pi, w + TWO_PI, w)
+        return out
 
     def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        s = np.minimum(np.maximum(np.asarray(s, dtype=float), 0.0), self.length)
         return self._k[self._segment_index(s)]
 
     def to_world(self, s: np.ndarray | float, d: np.ndarray | float) -> np.ndarray:
@@ -168,40 +194,50 @@ class Path:
         if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
             raise ValueError(f"project expects finite (n, 2) points, got {np.asarray(xy)!r}")
         px, py = pts[:, :1], pts[:, 1:2]  # (n, 1) against (m,) segments
-        seg = np.arange(len(self.segments))
+        lo = hi = 0.0
         if s_window is not None:
             lo, hi = float(s_window[0]), float(s_window[1])
             if not (np.isfinite(lo) and np.isfinite(hi)) or hi < lo or hi < 0 or lo > self.length:
                 raise ValueError(f"s_window {s_window} does not overlap path {self.name} "
                                  f"of length {self.length:.1f} m")
+        if pts.shape[0] == 1:  # one point (a tracker): the same formulas in plain floats, no numpy calls
+            res = self._project_one(float(pts[0, 0]), float(pts[0, 1]), s_window is not None, lo, hi)
+            if single:
+                return res
+            return FrenetPoint(np.array([res.s]), np.array([res.d]), np.array([res.heading]),
+                               np.array([res.segment]))
+        if s_window is not None:
             # Only the segments that overlap the window are projected on (a tracker's common case).
             seg = np.flatnonzero((hi - self._s0 >= 0.0) & (lo - self._s0 <= self._len))
-        x0, y0, h0, L, k, s0 = (a[seg] for a in (self._x0, self._y0, self._h0, self._len, self._k, self._s0))
-        c, sn = np.cos(h0), np.sin(h0)
+            table, arc = self._proj[seg], self._is_arc[seg]
+        else:
+            seg = np.arange(len(self.segments))
+            table, arc = self._proj, self._is_arc
+        x0, y0, h0, L, k, s0, c, sn = (table[:, i] for i in range(8))
         dx, dy = px - x0, py - y0
-        # Lines.
-        t = dx * c + dy * sn
-        s_line = np.clip(t, 0.0, L)
-        # Arcs: centre on the left for k > 0, on the right for k < 0.
-        is_arc = np.abs(k) > 1e-12
-        kk = np.where(is_arc, k, 1.0)
-        cx, cy = x0 - sn / kk, y0 + c / kk
-        phi = np.arctan2(py - cy, px - cx)
-        phi0 = h0 - np.sign(kk) * np.pi / 2.0
-        dphi = np.where(kk > 0, np.mod(phi - phi0, TWO_PI), -np.mod(phi0 - phi, TWO_PI))
-        s_arc_raw = dphi / kk
-        # Past the end of the arc: snap to the nearer endpoint (the raw angle wraps past 2 pi).
-        over = s_arc_raw > L
-        ex, ey, _ = _point_on(x0, y0, h0, k, L)
-        d_start = np.hypot(px - x0, py - y0)
-        d_end = np.hypot(px - ex, py - ey)
-        s_arc = np.where(over, np.where(d_start < d_end, 0.0, L), s_arc_raw)
-        s_loc = np.where(is_arc, s_arc, s_line)
+        # Lines (every column; arc columns are overwritten below).
+        s_loc = np.minimum(np.maximum(dx * c + dy * sn, 0.0), L)
+        a = np.flatnonzero(arc)
+        if len(a):
+            # Arcs: centre on the left for k > 0, on the right for k < 0.
+            kk, cx, cy, phi0, ex, ey = (table[a, i] for i in range(8, 14))
+            xa, ya, La = x0[a], y0[a], L[a]
+            phi = np.arctan2(py - cy, px - cx)
+            dphi = np.where(kk > 0, np.mod(phi - phi0, TWO_PI), -np.mod(phi0 - phi, TWO_PI))
+            s_arc = dphi / kk
+            # Past the end of the arc: snap to the nearer endpoint (the raw angle wraps past 2 pi).
+            nearer_start = (px - xa) ** 2 + (py - ya) ** 2 < (px - ex) ** 2 + (py - ey) ** 2
+            s_loc[:, a] = np.where(s_arc > La, np.where(nearer_start, 0.0, La), s_arc)
         if s_window is not None:
-            s_loc = np.clip(s_loc, np.clip(lo - s0, 0.0, L), np.clip(hi - s0, 0.0, L))
-        fx, fy, fh = _point_on(x0, y0, h0, k, s_loc)
-        dist = np.hypot(px - fx, py - fy)
-        j = np.argmin(dist, axis=1)
+            s_loc = np.minimum(np.maximum(s_loc, np.minimum(np.maximum(lo - s0, 0.0), L)),
+                               np.minimum(np.maximum(hi - s0, 0.0), L))
+        fx, fy, fh = x0 + s_loc * c, y0 + s_loc * sn, h0 + 0.0 * s_loc
+        if len(a):
+            ka, sa = k[a], s_loc[:, a]
+            fh[:, a] = h0[a] + ka * sa
+            fx[:, a] = x0[a] + (np.sin(fh[:, a]) - sn[a]) / ka
+            fy[:, a] = y0[a] - (np.cos(fh[:, a]) - c[a]) / ka
+        j = np.argmin((px - fx) ** 2 + (py - fy) ** 2, axis=1)
         rows = np.arange(pts.shape[0])
         s_out = s0[j] + s_loc[rows, j]
         hx, hy, hh = fx[rows, j], fy[rows, j], fh[rows, j]
@@ -209,6 +245,45 @@ class Path:
         d_out = -ox * np.sin(hh) + oy * np.cos(hh)
         res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=seg[j])
         return res.squeeze() if single else res
+
+    def _project_one(self, x: float, y: float, windowed: bool, lo: float, hi: float) -> "FrenetPoint":
+        """``project`` of one point, segment by segment (same formulas and ties as the array version)."""
+        rows = self._rows
+        if windowed:  # the window's segments: a contiguous run found by bisection, checked as in project
+            i0 = max(bisect.bisect_right(self._s0_list, lo) - 2, 0)
+            i1 = min(bisect.bisect_right(self._s0_list, hi) + 1, len(rows))
+            seg = [i for i in range(i0, i1) if hi - rows[i][5] >= 0.0 and lo - rows[i][5] <= rows[i][3]]
+        else:
+            seg = range(len(rows))
+        best_d2 = math.inf
+        best = (0, 0.0, 0.0, 0.0, 0.0)
+        for i in seg:
+            x0, y0, h0, L, k, s0, c, sn, kk, cx, cy, phi0, ex, ey, arc = rows[i]
+            if arc:
+                phi = math.atan2(y - cy, x - cx)
+                dphi = (phi - phi0) % TWO_PI if kk > 0 else -((phi0 - phi) % TWO_PI)
+                s_loc = dphi / kk
+                if s_loc > L:
+                    s_loc = 0.0 if (x - x0) ** 2 + (y - y0) ** 2 < (x - ex) ** 2 + (y - ey) ** 2 else L
+            else:
+                s_loc = min(max((x - x0) * c + (y - y0) * sn, 0.0), L)
+            if windowed:
+                s_loc = min(max(s_loc, min(max(lo - s0, 0.0), L)), min(max(hi - s0, 0.0), L))
+            if arc:
+                fh = h0 + k * s_loc
+                fx, fy = x0 + (math.sin(fh) - sn) / k, y0 - (math.cos(fh) - c) / k
+            else:
+                fx, fy, fh = x0 + s_loc * c, y0 + s_loc * sn, h0
+            d2 = (x - fx) ** 2 + (y - fy) ** 2
+            if d2 < best_d2:
+                best_d2, best = d2, (i, s0 + s_loc, fx, fy, fh)
+        i, s_out, hx, hy, hh = best
+        ox, oy = x - hx, y - hy
+        d_out = -ox * math.sin(hh) + oy * math.cos(hh)
+        w = (hh + math.pi) % TWO_PI - math.pi
+        if w <= -math.pi:
+            w += TWO_PI
+        return FrenetPoint(float(s_out), float(d_out), float(w), int(i))
 
 
 @dataclass(frozen=True)
@@ -219,6 +294,8 @@ class FrenetPoint:
     segment: np.ndarray
 
     def heading_error(self, yaw: np.ndarray | float) -> np.ndarray:
+        if isinstance(self.heading, float) and isinstance(yaw, (float, int, np.floating)):
+            return wrap_angle(float(yaw) - self.heading)
         return wrap_angle(np.asarray(yaw) - self.heading)
 
     def squeeze(self) -> "FrenetPoint":

@@ -1,0 +1,1 @@
+"""Pedestrian behaviour recognition (HGNN-MSTF) and context-dependent intention."""

@@ -1,0 +1,499 @@
+"""The recogniser's results table, the intention experiment and the shipped checkpoint, each one command.
+
+``run_experiments`` generates the skeleton dataset, trains every model (HGNN-MSTF, HGNN-SPA, HGNN-TEM,
+ST-GCN, MLP) with 3 seeds on both protocols (cross-subject, cross-view) in the same harness, and writes
+``docs/recognition/results.json``, ``results.md`` and the confusion matrices. Runs are resumable: a
+finished run is read back, an interrupted one continues from its checkpoint.
+
+``intention_experiment`` stages scenes for context-dependent intention: the generator cannot place its
+subject in the town (it stages in front of the bus on bare ground), so each recorded sequence is given
+a position sampled inside a region of the town map (bus stop platform, crosswalk, sidewalk), detected
+with Gaussian noise, and the recognised action is combined with the region (``PedestrianIntent``). Every
+wave is staged twice, on the platform and on a crosswalk: the same motion must read as a pickup request
+in one place and a yield request in the other.
+
+``ship_checkpoint`` trains the shipped ``assets/recognition/hgnn_mstf.pt`` on a dataset of its own and
+evaluates it on a fresh dataset (new subjects).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.recognition.data import PROTOCOLS, InputConfig
+from agents.recognition.models import MODEL_NAMES
+from unicve_sim.io import atomic_write_json, atomic_write_text
+
+MODEL_LABELS = {"hgnn_mstf": "HGNN-MSTF", "hgnn_spa": "HGNN-SPA", "hgnn_tem": "HGNN-TEM", "stgcn": "ST-GCN",
+                "mlp": "MLP"}
+PROTOCOL_LABELS = {"cross_subject": "cross-subject", "cross_view": "cross-view"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """Sizes of the results table, chosen so the whole table trains in ~30-40 min on 2 shared cores.
+
+    Dataset: ``samples`` sequences (balanced over 8 classes) of ``subjects`` subjects, 40 frames at 10 Hz,
+    generator seed ``data_seed``, with the generator's default noise, dropout, night and occluders.
+    Every model: ``epochs`` epochs, batch ``batch_size``, width ``width`` (twice that in the last layer).
+    """
+
+    samples: int = 1600
+    subjects: int = 40
+    data_seed: int = 0
+    seeds: tuple[int, ...] = (0, 1, 2)
+    models: tuple[str, ...] = MODEL_NAMES
+    protocols: tuple[str, ...] = PROTOCOLS
+    epochs: int = 12
+    batch_size: int = 32
+    width: int = 16
+    lr: float = 0.05
+    timing_repeats: int = 50
+
+    def __post_init__(self) -> None:
+        for m in self.models:
+            if m not in MODEL_NAMES:
+                raise ValueError(f"unknown model {m!r}; valid: {', '.join(MODEL_NAMES)}")
+        for p in self.protocols:
+            if p not in PROTOCOLS:
+                raise ValueError(f"unknown protocol {p!r}; valid: {', '.join(PROTOCOLS)}")
+        if not self.seeds:
+            raise ValueError("at least one seed is needed")
+
+    @classmethod
+    def quick(cls) -> ExperimentConfig:
+        """A tiny end-to-end check of the pipeline (numbers meaningless)."""
+        return cls(samples=96, subjects=8, seeds=(0, 1), epochs=1, timing_repeats=3)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def ensure_dataset(out_dir: Path, samples: int, seed: int, subjects: int) -> Path:
+    """Generate the dataset unless an identical one is already there."""
+    from unicve_sim.datasets.skeletons import META_NAME, generate_skeleton_dataset
+
+    meta_path = out_dir / META_NAME
+    if meta_path.is_file():
+        cfg = json.loads(meta_path.read_text()).get("config", {})
+        if cfg.get("samples") == samples and cfg.get("seed") == seed and cfg.get("subjects") == subjects:
+            return out_dir
+    generate_skeleton_dataset(out_dir, samples=samples, seed=seed, subjects=subjects)
+    return out_dir
+
+
+def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
+    """One training run (in a worker process): train or resume, evaluate on the protocol's test rows."""
+    import torch
+
+    from agents.recognition.data import load_dataset, split_rows, tensor_set
+    from agents.recognition.evaluate import evaluate
+    from agents.recognition.models import ModelConfig, parameter_count
+    from agents.recognition.train import FINAL, TrainConfig, load_bundle, train
+
+    torch.set_num_threads(1)
+    run_dir = Path(spec["run_dir"])
+    icfg = InputConfig()
+    arrays, meta = load_dataset(spec["data"])
+    train_rows, test_rows = split_rows(arrays, meta, spec["protocol"])
+    te = tensor_set(arrays, test_rows, icfg)
+    classes = list(meta["classes"])
+    mcfg = ModelConfig(name=spec["model"], in_channels=icfg.in_channels, num_views=icfg.num_views,
+                       num_frames=int(arrays["joints3d"].shape[1]), num_classes=len(classes), width=spec["width"])
+    tcfg = TrainConfig(epochs=spec["epochs"], batch_size=spec["batch_size"], lr=spec["lr"], seed=spec["seed"])
+    t0 = time.perf_counter()
+    final = run_dir / FINAL
+    bundle = None
+    if final.is_file():
+        model, _, bundle = load_bundle(final)
+        if bundle.get("train_config") != tcfg.to_dict() or bundle.get("model_config") != mcfg.to_dict():
+            bundle = None
+    if bundle is None:
+        tr = tensor_set(arrays, train_rows, icfg)
+        res = train(tr, te, mcfg, tcfg, run_dir, icfg, classes, progress=False,
+                    meta={"protocol": spec["protocol"], "data": spec["data"]})
+        model, history = res.model, res.history
+    else:
+        history = bundle["history"]
+    ev = evaluate(model, te, classes)
+    return {"model": spec["model"], "protocol": spec["protocol"], "seed": spec["seed"], "accuracy": ev["accuracy"],
+            "confusion": ev["confusion"], "per_class_accuracy": ev["per_class_accuracy"],
+            "train_rows": len(train_rows), "test_rows": len(test_rows), "parameters": parameter_count(model),
+            "train_seconds": float(sum(h["seconds"] for h in history)),
+            "final_train_acc": float(history[-1]["train_acc"]), "wall_seconds": time.perf_counter() - t0,
+            "run_dir": str(run_dir)}
+
+
+def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -> dict[str, dict[str, float]]:
+    """Parameters and CPU seconds per sequence (batch 1, one thread) of each architecture."""
+    import torch
+
+    from agents.recognition.data import load_dataset, tensor_set
+    from agents.recognition.evaluate import inference_time
+    from agents.recognition.models import ModelConfig, build_model, parameter_count
+
+    icfg = InputConfig()
+    arrays, meta = load_dataset(data_dir)
+    one = tensor_set(arrays, np.arange(8), icfg)
+    out = {}
+    for name in models:
+        torch.manual_seed(0)
+        model = build_model(ModelConfig(name=name, in_channels=icfg.in_channels, num_views=icfg.num_views,
+                                        num_frames=int(arrays["joints3d"].shape[1]),
+                                        num_classes=len(meta["classes"]), width=width)).eval()
+        out[name] = {"parameters": parameter_count(model),
+                     "cpu_ms_per_sequence": 1e3 * inference_time(model, one.x[:1], one.mask[:1], repeats),
+                     "cpu_ms_per_sequence_batch8": 1e3 * inference_time(model, one.x, one.mask, repeats) / 8,
+                     "wall_ms_per_sequence": 1e3 * inference_time(model, one.x[:1], one.mask[:1], repeats,
+                                                                  clock="wall")}
+    return out
+
+
+def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | Path = "out/recognition",
+                    docs_dir: str | Path = "docs/recognition", jobs: int = 2, progress: bool = True,
+                    intention: bool = True) -> dict[str, Any]:
+    """Train and evaluate the whole table; write results.json, results.md and confusion plots."""
+    from tqdm import tqdm
+
+    from agents.recognition.evaluate import plot_confusion
+
+    if jobs <= 0:
+        raise ValueError(f"jobs must be positive, got {jobs!r}")
+    out, docs = Path(out_dir), Path(docs_dir)
+    t_start = time.perf_counter()
+    data_dir = ensure_dataset(out / f"data_{cfg.samples}_s{cfg.data_seed}", cfg.samples, cfg.data_seed, cfg.subjects)
+    specs = [{"data": str(data_dir), "protocol": p, "model": m, "seed": s, "epochs": cfg.epochs,
+              "batch_size": cfg.batch_size, "width": cfg.width, "lr": cfg.lr,
+              "run_dir": str(out / "runs" / f"{cfg.samples}_s{cfg.data_seed}" / p / m / f"seed{s}")}
+             for s in cfg.seeds for p in cfg.protocols for m in cfg.models]
+    # the slowest runs first keeps both workers busy to the end
+    cost = {"hgnn_mstf": 5, "stgcn": 2, "hgnn_spa": 2, "hgnn_tem": 1, "mlp": 0}
+    specs.sort(key=lambda s: -cost[s["model"]])
+    runs: list[dict[str, Any]] = []
+    bar = tqdm(total=len(specs), desc="recognition runs", unit="run", disable=not progress)
+    if jobs == 1:
+        for spec in specs:
+            runs.append(_run_one(spec))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        env_threads = os.environ.get("OMP_NUM_THREADS")
+        os.environ["OMP_NUM_THREADS"] = "1"
+        try:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+                futures = [pool.submit(_run_one, spec) for spec in specs]
+                for f in as_completed(futures):
+                    r = f.result()
+                    runs.append(r)
+                    bar.update(1)
+                    bar.set_postfix_str(f"{r['model']}/{r['protocol']}/s{r['seed']}: {r['accuracy']:.3f}")
+        finally:
+            if env_threads is None:
+                os.environ.pop("OMP_NUM_THREADS", None)
+            else:
+                os.environ["OMP_NUM_THREADS"] = env_threads
+    bar.close()
+    train_wall = time.perf_counter() - t_start
+    timing = _timing(cfg.models, data_dir, cfg.width, cfg.timing_repeats)
+    from unicve_sim.datasets.skeletons import load_skeleton_dataset
+
+    _, meta = load_skeleton_dataset(data_dir)
+    classes = list(meta["classes"])
+    table: dict[str, dict[str, Any]] = {}
+    plots = {}
+    for p in cfg.protocols:
+        table[p] = {}
+        for m in cfg.models:
+            rs = sorted((r for r in runs if r["protocol"] == p and r["model"] == m), key=lambda r: r["seed"])
+            acc = np.array([r["accuracy"] for r in rs])
+            conf = np.sum([np.array(r["confusion"]) for r in rs], axis=0)
+            table[p][m] = {"accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std(ddof=1)) if len(acc) > 1 else 0.0,
+                           "accuracies": acc.tolist(), "seeds": [r["seed"] for r in rs],
+                           "train_rows": rs[0]["train_rows"], "test_rows": rs[0]["test_rows"],
+                           "confusion_summed_over_seeds": conf.tolist(),
+                           "train_seconds_mean": float(np.mean([r["train_seconds"] for r in rs])),
+                           "final_train_acc_mean": float(np.mean([r["final_train_acc"] for r in rs]))}
+            path = docs / "confusion" / f"{p}_{m}.png"
+            plot_confusion(conf, classes, path, f"{MODEL_LABELS[m]}, {PROTOCOL_LABELS[p]} (sum over {len(rs)} seeds): "
+                                                f"{acc.mean():.3f} +- {table[p][m]['accuracy_std']:.3f}")
+            plots[f"{p}/{m}"] = str(path)
+    result = {"config": cfg.to_dict(), "dataset": {"dir": str(data_dir), "seed": cfg.data_seed,
+                                                   "samples": cfg.samples, "subjects": cfg.subjects,
+                                                   "frames": meta["frames"], "fps": meta["fps"],
+                                                   "visible_fraction": meta["counts"]["visible_fraction"],
+                                                   "splits": meta["splits"], "generator_config": meta["config"]},
+              "classes": classes, "table": table, "models": timing, "plots": plots,
+              "training_wall_seconds": train_wall, "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"]))}
+    if intention:
+        from agents.recognition.intent import default_checkpoint
+
+        if default_checkpoint().is_file():
+            result["intention"] = intention_experiment(out / "intent", json_path=docs / "intent.json")
+    result["wall_seconds"] = time.perf_counter() - t_start
+    atomic_write_json(docs / "results.json", result)
+    atomic_write_text(docs / "results.md", results_markdown(result))
+    return result
+
+
+def _fmt_pct(mean: float, std: float) -> str:
+    return f"{100 * mean:.1f} +- {100 * std:.1f}"
+
+
+def results_markdown(result: dict[str, Any]) -> str:
+    cfg = result["config"]
+    ds = result["dataset"]
+    lines = ["# Pedestrian behaviour recognition: results", "",
+             ("Generated by `unicve-sim recognise experiments` (agents/recognition/experiments.py). These numbers are on "
+             "the simulator's own 8-class skeleton dataset; they are not comparable with NTU RGB+D results."), "",
+             (f"Dataset: {ds['samples']} sequences (8 balanced classes), {ds['subjects']} subjects, {ds['frames']} frames "
+             f"at {ds['fps']:g} Hz, generator seed {ds['seed']}, detector noise, dropped joints, night and occluders "
+             f"as the generator's defaults (visible fraction of joint-view entries {ds['visible_fraction']:.2f}). "
+             f"Cross-subject: test subjects {ds['splits']['cross_subject']['test_subjects'][:6]}... (odd ids); "
+             f"cross-view: train bearing buckets {ds['splits']['cross_view']['train_views']}, test "
+             f"{ds['splits']['cross_view']['test_views']}."), "",
+             (f"Training (same harness for every model): SGD momentum 0.9, weight decay 4e-4, lr {cfg['lr']} with one "
+             f"warm-up epoch then cosine decay, {cfg['epochs']} epochs, batch {cfg['batch_size']}, width {cfg['width']} "
+             f"(x2 in the last layer), one CPU thread per run, seeds {cfg['seeds']}. Accuracy on the test rows "
+             f"after the last epoch (no model selection on the test set); mean +- sample std over seeds."), "",
+             "| model | " + " | ".join(f"{PROTOCOL_LABELS[p]} acc. (%)" for p in cfg["protocols"]) +
+             " | parameters | CPU ms / sequence (batch 1) | CPU ms / sequence (batch 8) | wall ms (batch 1) |",
+             "|---|" + "---|" * len(cfg["protocols"]) + "---|---|---|---|"]
+    for m in cfg["models"]:
+        cells = [_fmt_pct(result["table"][p][m]["accuracy_mean"], result["table"][p][m]["accuracy_std"])
+                 for p in cfg["protocols"]]
+        t = result["models"][m]
+        lines.append(f"| {MODEL_LABELS[m]} | " + " | ".join(cells) +
+                     f" | {t['parameters']:,} | {t['cpu_ms_per_sequence']:.1f} | {t['cpu_ms_per_sequence_batch8']:.1f} |"
+                     f" {t.get('wall_ms_per_sequence', float('nan')):.1f} |")
+    lines += ["", "CPU ms: median thread CPU time of one forward pass, one torch thread (time waiting for a core "
+              "shared with other jobs left out); wall ms: elapsed time on the shared machine while measuring.",
+              "", "Per-seed accuracies:", ""]
+    for p in cfg["protocols"]:
+        for m in cfg["models"]:
+            r = result["table"][p][m]
+            lines.append(f"- {PROTOCOL_LABELS[p]}, {MODEL_LABELS[m]}: "
+                         + ", ".join(f"{100 * a:.1f}" for a in r["accuracies"])
+                         + f" (train rows {r['train_rows']}, test rows {r['test_rows']}, final train acc. "
+                           f"{100 * r['final_train_acc_mean']:.1f}, {r['train_seconds_mean']:.0f} s a run)")
+    lines += ["", "Confusion matrices (summed over seeds): `docs/recognition/confusion/<protocol>_<model>.png`.", "",
+              (f"Training wall time of the table: {result['training_wall_seconds'] / 60:.1f} min; whole command "
+              f"{result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} min."), ""]
+    if "intention" in result:
+        lines += intention_markdown(result["intention"])
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------- intention staging
+STAGED_CASES: tuple[tuple[str, str, tuple[str, ...], str], ...] = (
+    # (case, region, actions, true intention)
+    ("wave at the bus stop", "bus_stop", ("wave_hail", "wave_yield"), "pickup_request"),
+    ("wave on a crosswalk", "crosswalk", ("wave_hail", "wave_yield"), "yield_request"),
+    ("waiting without waving at the bus stop", "bus_stop", ("stand", "look_around", "phone"), "none"),
+    ("walking on the sidewalk", "sidewalk", ("walk",), "none"),
+    ("crossing on a crosswalk", "crosswalk", ("cross_walk", "run_cross"), "yield_request"),
+)
+
+
+def _sample_in_polygon(poly: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Uniform point in a convex quadrilateral (rejection in its bounding box)."""
+    from unicve_sim.road.builder import points_in_convex_polygon
+
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    for _ in range(1000):
+        p = rng.uniform(lo, hi)
+        if points_in_convex_polygon(p[None], poly)[0]:
+            return p
+    raise ValueError(f"could not sample inside polygon {poly.tolist()}")
+
+
+def sample_region_point(net, regions, region: str, rng: np.random.Generator) -> np.ndarray:
+    """A world point inside ``region`` ('bus_stop', 'crosswalk' or 'sidewalk') of the town."""
+    from agents.recognition.regions import Region
+
+    if region == "bus_stop":
+        stops = list(net.bus_stops.values())
+        return _sample_in_polygon(np.asarray(stops[int(rng.integers(len(stops)))].platform, float), rng)
+    if region == "crosswalk":
+        cws = list(net.crosswalks.values())
+        return _sample_in_polygon(np.asarray(cws[int(rng.integers(len(cws)))].polygon, float), rng)
+    if region == "sidewalk":
+        roads = list(net.roads.values())
+        for _ in range(1000):
+            r = roads[int(rng.integers(len(roads)))]
+            s = rng.uniform(0.0, r.reference.length)
+            side = 1 if rng.random() < 0.5 else -1
+            edge = r.half_width_left if side > 0 else r.half_width_right
+            d = side * (edge + rng.uniform(0.2, r.sidewalk_width - 0.2))
+            p = r.reference.to_world(s, d)
+            if int(regions.label(p)) == Region.SIDEWALK:
+                return p
+        raise ValueError("could not sample a sidewalk point")
+    raise ValueError(f"unknown staging region {region!r}; valid: bus_stop, crosswalk, sidewalk")
+
+
+def action_only_intention(action: np.ndarray) -> np.ndarray:
+    """The context-free reading of a gesture: hail -> pickup, palm-out wave or crossing -> yield, else none."""
+    from agents.recognition.intent import Intention
+    from unicve_sim.behaviours.motions import Behaviour
+
+    b = np.asarray(action).argmax(axis=1)
+    out = np.full(len(b), int(Intention.NONE))
+    out[b == Behaviour.WAVE_HAIL] = Intention.PICKUP_REQUEST
+    out[np.isin(b, [Behaviour.WAVE_YIELD, Behaviour.CROSS_WALK, Behaviour.RUN_CROSS])] = Intention.YIELD_REQUEST
+    return out
+
+
+def intention_experiment(out_dir: str | Path, checkpoint: str | Path | None = None, json_path: str | Path | None = None,
+                         samples: int = 400, data_seed: int = 77, seed: int = 0, subjects: int = 20) -> dict[str, Any]:
+    """Intention accuracy of ``PedestrianIntent`` on staged scenes (see the module docstring)."""
+    from agents.recognition.data import load_dataset
+    from agents.recognition.evaluate import confusion_matrix
+    from agents.recognition.intent import INTENTION_NAMES, Intention, PedestrianIntent, combine
+
+    out = Path(out_dir)
+    data_dir = ensure_dataset(out / f"staged_{samples}_s{data_seed}", samples, data_seed, subjects)
+    arrays, meta = load_dataset(data_dir)
+    classes = list(meta["classes"])
+    pi = PedestrianIntent(checkpoint=checkpoint)
+    rng = np.random.default_rng(seed)
+    action = pi.action_probabilities(arrays["joints3d"], arrays["views2d"], arrays["visible"])
+    labels = arrays["label"]
+    rows, cases, true_xy, truth = [], [], [], []
+    for ci, (case, region, acts, intent) in enumerate(STAGED_CASES):
+        for i in np.flatnonzero(np.isin(labels, [classes.index(a) for a in acts])):
+            rows.append(i)
+            cases.append(ci)
+            true_xy.append(sample_region_point(pi.regions.net, pi.regions, region, rng))
+            truth.append(int(Intention[intent.upper()]))
+    rows, cases, truth = np.array(rows), np.array(cases), np.array(truth)
+    detected = np.array(true_xy) + rng.normal(0.0, pi.config.position_sigma, size=(len(rows), 2))
+    est = pi.infer_actions(action[rows], detected)
+    pred = est.most_likely
+    onehot = np.eye(len(classes))[labels[rows]]
+    oracle = combine(onehot, pi.region_probabilities(detected), pi.table).most_likely
+    baseline = action_only_intention(action[rows])
+    per_case = {}
+    for ci, (case, region, acts, intent) in enumerate(STAGED_CASES):
+        sel = cases == ci
+        per_case[case] = {"region": region, "actions": list(acts), "true_intention": intent, "scenes": int(sel.sum()),
+                          "accuracy": float((pred[sel] == truth[sel]).mean()),
+                          "action_only_accuracy": float((baseline[sel] == truth[sel]).mean()),
+                          "mean_p_true": float(est.intention[sel, truth[sel]].mean())}
+    # the same wave sequence at both places: right only if read as pickup at the stop and yield on the crosswalk
+    waves = {}
+    for k, i in enumerate(rows):
+        if cases[k] in (0, 1):
+            waves.setdefault(int(i), {})[int(cases[k])] = bool(pred[k] == truth[k])
+    both = [v[0] and v[1] for v in waves.values() if len(v) == 2]
+    # example of the paper's worked numbers: one wave at the stop, the same on the crosswalk
+    k_stop = next(k for k in range(len(rows)) if cases[k] == 0)
+    k_cw = next(k for k in range(len(rows)) if cases[k] == 1 and rows[k] == rows[k_stop])
+    x1 = (arrays["joints3d"][rows[k_stop]], arrays["views2d"][rows[k_stop]], arrays["visible"][rows[k_stop]])
+    xb = (arrays["joints3d"][rows[:8]], arrays["views2d"][rows[:8]], arrays["visible"][rows[:8]])
+    t1 = pi.timing(*x1, detected[k_stop:k_stop + 1])
+    t8 = pi.timing(*xb, detected[:8]) / 8
+    t1_wall = pi.timing(*x1, detected[k_stop:k_stop + 1], clock="wall")
+    result = {
+        "staging": (f"generator sequences (new subjects, dataset seed {data_seed}) given positions sampled uniformly "
+                    f"in each region of the town map, detected with {pi.config.position_sigma:.2f} m Gaussian noise; "
+                    "the generator cannot place its subject in the town"),
+        "data": str(data_dir), "checkpoint": str(checkpoint or "assets/recognition/hgnn_mstf.pt"),
+        "scenes": len(rows), "accuracy": float((pred == truth).mean()),
+        "action_only_accuracy": float((baseline == truth).mean()),
+        "true_action_accuracy": float((oracle == truth).mean()),
+        "same_wave_context_accuracy": float(np.mean(both)) if both else float("nan"),
+        "same_wave_sequences": len(both),
+        "recognised_action_accuracy": float((action[rows].argmax(1) == labels[rows]).mean()),
+        "per_case": per_case, "intentions": list(INTENTION_NAMES),
+        "confusion": confusion_matrix(truth, pred, len(Intention)).tolist(),
+        "example": {"at_bus_stop": est.describe(k_stop), "on_crosswalk": est.describe(k_cw)},
+        "cpu_seconds_per_pedestrian": t1, "cpu_seconds_per_pedestrian_batch8": t8,
+        "wall_seconds_per_pedestrian": t1_wall,
+    }
+    if json_path is not None:
+        atomic_write_json(json_path, result)
+    return result
+
+
+def intention_markdown(r: dict[str, Any]) -> list[str]:
+    lines = ["## Context-dependent intention (staged scenes)", "",
+             f"Staging: {r['staging']}. Checkpoint: `{r['checkpoint']}`. {r['scenes']} scenes.", "",
+             (f"- intention accuracy: **{100 * r['accuracy']:.1f} %** (recognised action x map region); with the true "
+             f"action: {100 * r['true_action_accuracy']:.1f} %; reading the gesture alone (hail -> pickup, palm-out "
+             f"wave or crossing -> yield): {100 * r['action_only_accuracy']:.1f} %"),
+             (f"- the same wave sequence staged at the bus stop and on a crosswalk, read right in both places: "
+             f"{100 * r['same_wave_context_accuracy']:.1f} % of {r['same_wave_sequences']} sequences"),
+             f"- recognised action accuracy on these sequences: {100 * r['recognised_action_accuracy']:.1f} %",
+             (f"- CPU time per pedestrian (inputs + recogniser + regions + combination; thread CPU time, one "
+              f"thread): {1e3 * r['cpu_seconds_per_pedestrian']:.2f} ms alone, "
+              f"{1e3 * r['cpu_seconds_per_pedestrian_batch8']:.2f} ms in a batch of 8 (wall clock on the shared "
+              f"machine while measuring: {1e3 * r['wall_seconds_per_pedestrian']:.2f} ms)"), "",
+             "| case | region | true intention | scenes | accuracy (%) | gesture-only accuracy (%) | mean P(true) |",
+             "|---|---|---|---|---|---|---|"]
+    for case, c in r["per_case"].items():
+        lines.append(f"| {case} | {c['region']} | {c['true_intention']} | {c['scenes']} | {100 * c['accuracy']:.1f} | "
+                     f"{100 * c['action_only_accuracy']:.1f} | {c['mean_p_true']:.2f} |")
+    ex = r["example"]
+    lines += ["", "Example, one wave sequence in the two places (cf. the paper's worked numbers):", ""]
+    for where, e in ex.items():
+        lines.append(f"- {where.replace('_', ' ')}: mu(b={e['action']}) = {e['action_p']:.2f}, mu(pos in "
+                     f"{e['region']}) = {e['region_p']:.2f}, joint {e['joint_p']:.2f} -> {e['intention']} "
+                     f"({e['intention_p']:.2f})")
+    return lines + [""]
+
+
+# ------------------------------------------------------------------------------------ shipped checkpoint
+#: the shipped checkpoint: HGNN-MSTF trained on all sequences of the results table's dataset (generator
+#: seed 0, 1600 sequences, 40 subjects), evaluated on a fresh dataset (generator seed 101: new subjects).
+SHIP = {"samples": 1600, "data_seed": 0, "subjects": 40, "eval_samples": 800, "eval_seed": 101, "model": "hgnn_mstf",
+        "epochs": 12, "seed": 0, "width": 16, "batch_size": 32}
+
+
+def ship_checkpoint(out_dir: str | Path = "out/recognition/ship", progress: bool = True,
+                    asset: str | Path | None = None) -> dict[str, Any]:
+    """Train HGNN-MSTF on every sequence of its own dataset, evaluate it on a fresh one, copy it to assets/."""
+    from agents.recognition.data import load_dataset, tensor_set
+    from agents.recognition.evaluate import evaluate_checkpoint
+    from agents.recognition.intent import default_checkpoint
+    from agents.recognition.models import ModelConfig
+    from agents.recognition.train import FINAL, TrainConfig, train
+
+    out = Path(out_dir)
+    data = ensure_dataset(out.parent / f"data_{SHIP['samples']}_s{SHIP['data_seed']}", SHIP["samples"],
+                          SHIP["data_seed"], SHIP["subjects"])  # shared with the results table
+    icfg = InputConfig()
+    arrays, meta = load_dataset(data)
+    tr = tensor_set(arrays, np.arange(len(arrays["label"])), icfg)
+    mcfg = ModelConfig(name=SHIP["model"], in_channels=icfg.in_channels, num_views=icfg.num_views,
+                       num_frames=int(arrays["joints3d"].shape[1]), num_classes=len(meta["classes"]), width=SHIP["width"])
+    tcfg = TrainConfig(epochs=SHIP["epochs"], batch_size=SHIP["batch_size"], seed=SHIP["seed"])
+    command = "unicve-sim recognise ship  (agents.recognition.experiments.ship_checkpoint)"
+    train(tr, None, mcfg, tcfg, out / "run", icfg, list(meta["classes"]), progress=progress,
+          meta={"data": str(data), "dataset_seed": SHIP["data_seed"], "dataset_samples": SHIP["samples"],
+                "reproduce": command, "ship": SHIP})
+    fresh = ensure_dataset(out / f"eval_{SHIP['eval_samples']}_s{SHIP['eval_seed']}", SHIP["eval_samples"],
+                           SHIP["eval_seed"], SHIP["subjects"])
+    target = Path(asset) if asset is not None else default_checkpoint()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    from unicve_sim.io import atomic_path
+
+    with atomic_path(target) as tmp:
+        shutil.copyfile(out / "run" / FINAL, tmp)
+    ev = evaluate_checkpoint(target, fresh, target.with_name("hgnn_mstf_eval.json"),
+                             Path("docs/recognition/confusion/shipped_fresh_data.png"))
+    summary = {"checkpoint": str(target), "bytes": target.stat().st_size, "reproduce": command, **SHIP,
+               "fresh_data_accuracy": ev["accuracy"], "parameters": ev["parameters"],
+               "cpu_ms_per_sequence": 1e3 * ev["cpu_seconds_per_sequence"]}
+    atomic_write_json(target.with_name("hgnn_mstf.json"), summary)
+    return summary
+

@@ -1,0 +1,474 @@
+"""HGNN-MSTF and the models it is compared with, all on the same input tensors.
+
+Input of every model (built by ``agents.recognition.data``):
+
+- ``x`` (B, C, P, T, V): per view p (the three camera projections, then the 3D skeleton), frame t and
+  joint v, C channels (joint coordinates, bone vectors, visibility; 2D views have z = 0);
+- ``mask`` (B, P, T, V): 1 where the joint was observed in that view and frame.
+
+Models (``build_model(config)``):
+
+- ``hgnn_mstf``: spatial, temporal and spatiotemporal hypergraph branches whose vertex features are
+  concatenated (eq. 14) and classified by a linear layer with softmax cross-entropy (eq. 15);
+- ``hgnn_spa`` / ``hgnn_tem``: the spatial-only and temporal-only ablations (paper Fig. 6(a));
+- ``stgcn``: ST-GCN (spatial-partition graph convolution on the NTU bone graph + temporal convolution);
+- ``mlp``: a multilayer perceptron over the flattened input.
+
+Every model starts with the same input norm (batch norm per view, joint and channel); the graph models
+then share one embedding (a per-view linear map, since 2D and 3D channels mean different things, plus a
+learnable code per view and joint), so the comparison is between the feature extractors. Each model
+reads out by averaging over observed vertices only (empty views and dropped joints do not dilute it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from agents.recognition import hypergraph as hg
+from unicve_sim import skeleton
+
+MODEL_NAMES: tuple[str, ...] = ("hgnn_mstf", "hgnn_spa", "hgnn_tem", "stgcn", "mlp")
+#: the branches each hypergraph variant runs.
+_BRANCHES = {"hgnn_mstf": ("spatial", "temporal", "spatiotemporal"), "hgnn_spa": ("spatial",),
+             "hgnn_tem": ("temporal",)}
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of one recogniser. ``width`` is the channel count of the first layers; the last
+    layer has twice as many. ``strides`` pool the time axis after each layer (40 -> 20 -> 10 -> 5 frames)."""
+
+    name: str = "hgnn_mstf"
+    in_channels: int = 7
+    num_views: int = 4
+    num_frames: int = 40
+    num_joints: int = skeleton.NUM_JOINTS
+    num_classes: int = 8
+    width: int = 16
+    strides: tuple[int, ...] = (2, 2, 2)
+    temporal_windows: tuple[int, ...] = (3, 7)
+    stgcn_kernel: int = 9
+    mlp_hidden: int = 128
+    masked_layers: int = 1  # spatial layers whose per-frame hypergraphs drop unobserved joints
+    dropout: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.name not in MODEL_NAMES:
+            raise ValueError(f"unknown model {self.name!r}; valid: {', '.join(MODEL_NAMES)}")
+        for field in ("in_channels", "num_views", "num_frames", "num_classes", "width", "mlp_hidden"):
+            v = getattr(self, field)
+            if not (isinstance(v, int) and v > 0):
+                raise ValueError(f"ModelConfig.{field} must be a positive int, got {v!r}")
+        if self.num_joints != skeleton.NUM_JOINTS:
+            raise ValueError(f"the skeleton graphs have {skeleton.NUM_JOINTS} joints, got {self.num_joints!r}")
+        if not self.strides or any(s not in (1, 2) for s in self.strides):
+            raise ValueError(f"strides must be a non-empty sequence of 1 or 2, got {self.strides!r}")
+        t = self.num_frames
+        for s in self.strides:
+            if t % s:
+                raise ValueError(f"{self.num_frames} frames cannot be pooled by strides {self.strides!r}")
+            t //= s
+        if any(w <= 0 or w % 2 == 0 for w in self.temporal_windows) or not self.temporal_windows:
+            raise ValueError(f"temporal_windows must be positive odd frame counts, got {self.temporal_windows!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout!r}")
+
+    @property
+    def channels(self) -> tuple[int, ...]:
+        n = len(self.strides)
+        return tuple(self.width if i < n - 1 else 2 * self.width for i in range(n))
+
+    @property
+    def frames_per_layer(self) -> tuple[int, ...]:
+        """Frames each layer works on (before its pooling)."""
+        out, t = [], self.num_frames
+        for s in self.strides:
+            out.append(t)
+            t //= s
+        return tuple(out)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        d = dict(d)
+        for k in ("strides", "temporal_windows"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+# --------------------------------------------------------------------------------------------- front end
+# Inside the models features are channel-last, (B, P, T, V, C), so every per-vertex linear map is one
+# matrix product (CPU convolutions on 5-D tensors are several times slower).
+class ChannelNorm(nn.Module):
+    """Batch norm of the last (channel) axis over every other axis."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.bn = nn.BatchNorm1d(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.bn(x.reshape(-1, x.shape[-1])).reshape(x.shape)
+
+
+class InputNorm(nn.Module):
+    """Batch norm per (view, joint, channel), as ST-GCN's data norm: puts 2D and 3D inputs on one scale.
+
+    Takes the model input (B, C, P, T, V) and returns channel-last (B, P, T, V, C)."""
+
+    def __init__(self, in_channels: int, num_views: int, num_joints: int):
+        super().__init__()
+        self.norm = nn.BatchNorm1d(in_channels * num_views * num_joints)
+
+    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
+        """``views`` (eval only): indices of the views ``x`` holds, a subset of all views."""
+        b, c, p, t, v = x.shape
+        y = x.permute(0, 2, 4, 1, 3).reshape(b, p * v * c, t)
+        if views is None:
+            y = self.norm(y)
+        else:
+            if self.training:
+                raise ValueError("a subset of views is for inference only (batch statistics need every view)")
+            n = self.norm
+            idx = (views[:, None] * (v * c) + torch.arange(v * c)).reshape(-1)
+            y = F.batch_norm(y, n.running_mean[idx], n.running_var[idx], n.weight[idx], n.bias[idx], False, 0.0,
+                             n.eps)
+        return y.reshape(b, p, v, c, t).permute(0, 1, 4, 2, 3)
+
+
+class ViewEmbedding(nn.Module):
+    """Input norm, a per-view linear map of the channels to ``out`` (2D and 3D channels differ), plus a
+    learnable code of each (view, joint)."""
+
+    def __init__(self, in_channels: int, num_views: int, num_joints: int, out: int):
+        super().__init__()
+        self.norm = InputNorm(in_channels, num_views, num_joints)
+        self.weight = nn.Parameter(torch.randn(num_views, in_channels, out) / np.sqrt(in_channels))
+        # a learnable code per (view, joint): lets weight-sharing graph layers tell joints apart
+        self.joint_code = nn.Parameter(torch.zeros(num_views, num_joints, out))
+
+    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
+        w, code = (self.weight, self.joint_code) if views is None else (self.weight[views], self.joint_code[views])
+        y = torch.einsum("bptvc,pco->bptvo", self.norm(x, views), w)
+        return F.relu(y + code[None, :, None, :, :])
+
+
+def pool_time(x: torch.Tensor, stride: int) -> torch.Tensor:
+    """Average (B, P, T, V, C) over non-overlapping windows of ``stride`` frames."""
+    if stride == 1:
+        return x
+    b, p, t, v, c = x.shape
+    return x.reshape(b, p, t // stride, stride, v, c).mean(dim=3)
+
+
+def pool_mask(mask: torch.Tensor, stride: int) -> torch.Tensor:
+    """A joint counts as observed in a pooled frame when it was observed in any of its frames."""
+    if stride == 1:
+        return mask
+    b, p, t, v = mask.shape
+    return mask.reshape(b, p, t // stride, stride, v).amax(dim=3)
+
+
+class Projection(nn.Module):
+    """Linear map of the channels followed by batch norm (a 1x1 convolution, channel-last)."""
+
+    def __init__(self, c_in: int, c_out: int, bias: bool = False):
+        super().__init__()
+        self.linear = nn.Linear(c_in, c_out, bias=bias)
+        self.bn = ChannelNorm(c_out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training or torch.is_grad_enabled():
+            return self.bn(self.linear(x))
+        w, b = self._folded()  # inference: the norm's affine map folded into the linear one
+        return F.linear(x, w, b)
+
+    def _folded(self) -> tuple[torch.Tensor, torch.Tensor]:
+        bn, lin = self.bn.bn, self.linear
+        tensors = (lin.weight, lin.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var)
+        key = tuple((t._version, t.data_ptr()) for t in tensors if t is not None)
+        cache = getattr(self, "_fold_cache", None)
+        if cache is None or cache[0] != key:
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            bias = lin.bias if lin.bias is not None else torch.zeros_like(bn.running_mean)
+            cache = (key, (lin.weight * scale[:, None], (bias - bn.running_mean) * scale + bn.bias))
+            self._fold_cache = cache
+        return cache[1]
+
+
+def _residual(c_in: int, c_out: int) -> nn.Module:
+    return nn.Identity() if c_in == c_out else Projection(c_in, c_out)
+
+
+# -------------------------------------------------------------------------------------- hypergraph blocks
+class DynamicSpatialAttention(nn.Module):
+    """Per-sample attention over joints (and views): x * (1 + sigmoid(score)).
+
+    The score of a joint is computed from its own features averaged over time, so the weights follow
+    whichever body parts move or carry the gesture in this sequence rather than a fixed prior.
+    """
+
+    def __init__(self, channels: int):
+        super().__init__()
+        hidden = max(4, channels // 4)
+        self.score = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def weights(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, P, V) attention of each joint in each view."""
+        return torch.sigmoid(self.score(x.mean(dim=2))).squeeze(-1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * (1.0 + self.weights(x)[:, :, None, :, None])
+
+
+class SpatialHypergraphConv(nn.Module):
+    """X' = Theta_I X + Theta_L G^L-spa X + Theta_J G^J-spa X on each frame's hypergraphs (eqs. 8, 10).
+
+    With ``masked`` the Laplacians are built per view and frame from the visibility mask (the N spatial
+    hypergraphs of eq. 6 differ in which joints they contain); otherwise one Laplacian serves all frames.
+    """
+
+    def __init__(self, c_in: int, c_out: int, masked: bool, attention: bool = True):
+        super().__init__()
+        self.masked = masked
+        self.limb = hg.SpatialHypergraph(hg.limb_part_incidence())
+        self.adjacent = hg.SpatialHypergraph(hg.adjacent_joint_incidence())
+        self.theta = Projection(3 * c_in, c_out, bias=True)
+        self.res = _residual(c_in, c_out)
+        self.attention = DynamicSpatialAttention(c_out) if attention else None
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        m = mask if self.masked else None
+        xl = self.limb.apply(x, m)
+        xj = self.adjacent.apply(x, m)
+        y = F.relu(self.theta(torch.cat([x, xl, xj], dim=-1)) + self.res(x))
+        return self.attention(y) if self.attention is not None else y
+
+
+class TemporalHypergraphConv(nn.Module):
+    """X' = Theta_I X + sum_k Theta_k G^tem_k X, one temporal hypergraph per view and window (eq. 13)."""
+
+    def __init__(self, c_in: int, c_out: int, num_frames: int, num_views: int, windows: Sequence[int]):
+        super().__init__()
+        self.graphs = nn.ModuleList(hg.TemporalHypergraph(num_frames, w, num_views) for w in windows)
+        self.theta = Projection((1 + len(windows)) * c_in, c_out, bias=True)
+        self.res = _residual(c_in, c_out)
+
+    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
+        b, p, t, v, c = x.shape
+        flat = x.reshape(b, p, t, v * c)
+        gs = [g() if views is None else g()[views] for g in self.graphs]  # (P, T, T) each
+        parts = [x] + [(g @ flat).reshape(b, p, t, v, c) for g in gs]  # (P, T, T) @ (B, P, T, VC)
+        return F.relu(self.theta(torch.cat(parts, dim=-1)) + self.res(x))
+
+
+class HypergraphBranch(nn.Module):
+    """A stack of hypergraph layers of one kind: spatial, temporal, or both in sequence (spatiotemporal)."""
+
+    def __init__(self, kind: str, cfg: ModelConfig):
+        super().__init__()
+        if kind not in ("spatial", "temporal", "spatiotemporal"):
+            raise ValueError(f"unknown branch kind {kind!r}")
+        self.kind = kind
+        self.strides = cfg.strides
+        self.spatial = nn.ModuleList()
+        self.temporal = nn.ModuleList()
+        c_in = cfg.width
+        for i, (c_out, t) in enumerate(zip(cfg.channels, cfg.frames_per_layer)):
+            if kind in ("spatial", "spatiotemporal"):
+                self.spatial.append(SpatialHypergraphConv(c_in, c_out, masked=i < cfg.masked_layers))
+            if kind in ("temporal", "spatiotemporal"):
+                c_t = c_out if kind == "spatiotemporal" else c_in
+                self.temporal.append(TemporalHypergraphConv(c_t, c_out, t, cfg.num_views, cfg.temporal_windows))
+            c_in = c_out
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        for i, stride in enumerate(self.strides):
+            if self.spatial:
+                x = self.spatial[i](x, mask)
+            if self.temporal:
+                x = self.temporal[i](x, views)
+            x = pool_time(x, stride)
+            mask = pool_mask(mask, stride)
+        return x, mask  # (B, P, T', V, C'), (B, P, T', V)
+
+
+class HGNN(nn.Module):
+    """HGNN-MSTF and its ablations.
+
+    Vertex features of each branch (eq. 14): the spatial branch keeps one vertex per (view, joint)
+    (P x I, averaged over time), the temporal branch one per (frame, joint) (N x I, averaged over views),
+    the spatiotemporal branch both ((N + P) x I). ``features`` returns their concatenation ``f``
+    (B, vertices, C'); the classifier is a linear layer (eq. 15) on the per-branch vertex means of ``f``
+    (weighted by how often each vertex was observed).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.embed = ViewEmbedding(cfg.in_channels, cfg.num_views, cfg.num_joints, cfg.width)
+        self.branch_names = _BRANCHES[cfg.name]
+        self.branches = nn.ModuleDict({k: HypergraphBranch(k, cfg) for k in self.branch_names})
+        self.drop = nn.Dropout(cfg.dropout)
+        self.fc = nn.Linear(cfg.channels[-1] * len(self.branch_names), cfg.num_classes)
+
+    def branch_vertices(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
+                        ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """Per-branch vertex features (B, vertices, C') and how often each vertex was observed (B, vertices).
+
+        Vertex features average the branch output over the frames (spatial vertices) or views (temporal
+        vertices) in which the joint was observed, so empty views and dropped joints do not dilute them.
+        ``views`` (inference only): ``x`` and ``mask`` hold only these views.
+        """
+        h = self.embed(x, views)
+        out = {}
+        for name, branch in self.branches.items():
+            y, m = branch(h, mask, views)  # (B, P, T', V, C'), (B, P, T', V)
+            b, c = y.shape[0], y.shape[-1]
+            ym = y * m.unsqueeze(-1)
+            n_spa, n_tem = m.sum(dim=2), m.sum(dim=1)  # (B, P, V), (B, T', V)
+            spa = (ym.sum(dim=2) / n_spa.clamp_min(1.0).unsqueeze(-1)).reshape(b, -1, c)  # P x I vertices
+            tem = (ym.sum(dim=1) / n_tem.clamp_min(1.0).unsqueeze(-1)).reshape(b, -1, c)  # N x I vertices
+            n_spa, n_tem = n_spa.reshape(b, -1), n_tem.reshape(b, -1)
+            out[name] = {"spatial": (spa, n_spa), "temporal": (tem, n_tem),
+                         "spatiotemporal": (torch.cat([tem, spa], 1), torch.cat([n_tem, n_spa], 1))}[name]
+        return out
+
+    def features(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The concatenated vertex features f (B, vertices, C') of eq. 14."""
+        return torch.cat([f for f, _ in self.branch_vertices(x, mask).values()], dim=1)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        views = None
+        if not self.training:
+            # Views never mix before the read-out, and the read-out weighs vertices by how often they were
+            # observed, so a view with no observed joint in the whole batch cannot change the output:
+            # at inference it is skipped (the same logits, a fraction of the work; pedestrians are
+            # usually seen by one or two of the three cameras).
+            seen = mask.amax(dim=(0, 2, 3)) > 0
+            if bool(seen.any()) and not bool(seen.all()):
+                views = torch.nonzero(seen).squeeze(1)
+                x, mask = x[:, :, views], mask[:, views]
+        pooled = [weighted_mean(f, n) for f, n in self.branch_vertices(x, mask, views).values()]
+        return self.fc(self.drop(torch.cat(pooled, dim=1)))
+
+
+def weighted_mean(f: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """Mean of vertex features f (B, K, C) weighted by observation counts n (B, K); plain mean if none."""
+    total = n.sum(dim=1, keepdim=True)
+    w = torch.where(total > 0, n / total.clamp_min(1e-12), torch.full_like(n, 1.0 / n.shape[1]))
+    return (f * w.unsqueeze(-1)).sum(dim=1)
+
+
+# ------------------------------------------------------------------------------------------------ ST-GCN
+def stgcn_partitions() -> np.ndarray:
+    """(3, V, V) ST-GCN spatial-configuration partitions of the NTU graph: self, inward, outward.
+
+    ``A[k, w, v]`` is the weight with which joint v feeds joint w; the inward and outward partitions are
+    normalised by the receiving joint's degree (Yan et al. 2018, PYSKL ``spatial`` mode).
+    """
+    v = skeleton.NUM_JOINTS
+    inward = np.zeros((v, v), np.float32)
+    for child, parent in skeleton.BONES:
+        inward[parent, child] = 1.0  # the parent receives from its child
+    outward = inward.T.copy()
+
+    def norm(a: np.ndarray) -> np.ndarray:
+        deg = a.sum(axis=1, keepdims=True)
+        return a / np.where(deg > 0, deg, 1.0)
+
+    return np.stack([np.eye(v, dtype=np.float32), norm(inward), norm(outward)])
+
+
+class STGCNBlock(nn.Module):
+    """Graph convolution over the K partitions (learnable edge importance), then a temporal convolution."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int, stride: int, a: torch.Tensor):
+        super().__init__()
+        self.register_buffer("A", a)
+        self.importance = nn.Parameter(torch.ones_like(a))
+        self.k = a.shape[0]
+        self.gcn = nn.Linear(c_in, c_out * self.k)
+        self.bn1 = ChannelNorm(c_out)
+        self.tcn = nn.Conv1d(c_out, c_out, kernel, stride=stride, padding=kernel // 2)
+        self.bn2 = ChannelNorm(c_out)
+        self.stride = stride
+        self.res = nn.Identity() if c_in == c_out else Projection(c_in, c_out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, p, t, v, _ = x.shape
+        y = self.gcn(x).reshape(b, p, t, v, self.k, -1)
+        y = torch.einsum("bptvkc,kwv->bptwc", y, self.A * self.importance)
+        y = F.relu(self.bn1(y))
+        c = y.shape[-1]
+        z = self.tcn(y.permute(0, 1, 3, 4, 2).reshape(b * p * v, c, t))  # along time
+        z = z.reshape(b, p, v, c, -1).permute(0, 1, 4, 2, 3)
+        z = self.bn2(z)
+        return F.relu(z + self.res(pool_time(x, self.stride)))
+
+
+class STGCN(nn.Module):
+    """ST-GCN on every view (views share weights after the per-view embedding), averaged at the end."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.embed = ViewEmbedding(cfg.in_channels, cfg.num_views, cfg.num_joints, cfg.width)
+        a = torch.as_tensor(stgcn_partitions())
+        blocks, c_in = [], cfg.width
+        for c_out, s in zip(cfg.channels, cfg.strides):
+            blocks.append(STGCNBlock(c_in, c_out, cfg.stgcn_kernel, s, a))
+            c_in = c_out
+        self.blocks = nn.ModuleList(blocks)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.fc = nn.Linear(cfg.channels[-1], cfg.num_classes)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        h = self.embed(x)
+        for blk in self.blocks:
+            h = blk(h)
+            mask = pool_mask(mask, blk.stride)
+        b, c = h.shape[0], h.shape[-1]
+        pooled = weighted_mean(h.reshape(b, -1, c), mask.reshape(b, -1))  # over observed joints, as HGNN
+        return self.fc(self.drop(pooled))
+
+
+class MLP(nn.Module):
+    """Two hidden layers (batch norm, ReLU) over the flattened normalised joints, bones and visibility."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.norm = InputNorm(cfg.in_channels, cfg.num_views, cfg.num_joints)
+        n_in = cfg.in_channels * cfg.num_views * cfg.num_frames * cfg.num_joints
+        # batch norm after each hidden layer: without it SGD at the shared lr 0.05 diverges on 28k inputs
+        h = cfg.mlp_hidden
+        self.net = nn.Sequential(nn.Linear(n_in, h), nn.BatchNorm1d(h), nn.ReLU(), nn.Dropout(cfg.dropout),
+                                 nn.Linear(h, h), nn.BatchNorm1d(h), nn.ReLU(), nn.Dropout(cfg.dropout),
+                                 nn.Linear(h, cfg.num_classes))
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(x).flatten(1))
+
+
+def build_model(cfg: ModelConfig) -> nn.Module:
+    if cfg.name in _BRANCHES:
+        return HGNN(cfg)
+    if cfg.name == "stgcn":
+        return STGCN(cfg)
+    if cfg.name == "mlp":
+        return MLP(cfg)
+    raise ValueError(f"unknown model {cfg.name!r}; valid: {', '.join(MODEL_NAMES)}")
+
+
+def parameter_count(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters() if p.requires_grad))
