@@ -4,8 +4,9 @@ For each task: the full environment step driven by the expert (only ``env.step``
 raw ``mujoco.mj_step`` loop on the task's compiled model, replaying the same episode stretch (the
 state at the start of each timed block and the controls of every step; no Python task logic), so the
 overhead of our Python is a measured ratio of the same scene over the same simulated seconds. The
-densest scene is ``bus_route`` when it is registered, else the crowd (10 NPC cars and 6 articulated
-pedestrians on the passenger route); it is also timed with each sensor family on. Peers run in the
+dense scene of the targets is ``bus_route`` when it is registered, else the crowd (10 NPC cars and 6
+articulated pedestrians on the passenger route, always timed as a reference); the dense scene is also
+timed with each sensor family on. Peers run in the
 same process on the same machine, rendering off.
 
 Two clocks: the thread's CPU time (``time.thread_time``), which is what one core spends whatever else
@@ -223,6 +224,8 @@ def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int 
     names = list(task_names) if task_names is not None else list(tasks.names())
     if dense not in names:
         names.append(dense)
+    if task_names is None and crowd_name(*CROWD_SIZES) not in names:  # the 10 cars + 6 pedestrians reference
+        names.append(crowd_name(*CROWD_SIZES))
     rows = []
     for n in names:
         progress(f"  {n} ...")

@@ -285,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: subcommands whose modules parse their own arguments (``unicve-sim NAME --help`` is theirs).
 DELEGATED = [
     ("bench", "bench.run_all", "run the benchmark suite and print its tables and targets"),
+    ("recognise", "agents.recognition.cli", "pedestrian action recognition (HGNN-MSTF): train | eval"),
     ("skeletons", "unicve_sim.cli_skeletons", "skeleton datasets: `skeletons generate --out DIR --samples N`"),
 ]
 

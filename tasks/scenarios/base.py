@@ -176,6 +176,9 @@ class ScenarioTask(DrivingTask):
         meta["phases"] = [[p.time_s, f"{sc.name}: {p.label}" if len(self.scenarios) > 1 else p.label]
                           for sc in self.scenarios for p in sc.phases]
         meta["scenario_events"] = {sc.name: sc.events for sc in self.scenarios}
+        for sc in self.scenarios:  # the left turn's yield/go switch is drawn on the TTI plot
+            if "switch_tti_s" in sc.events:
+                meta.setdefault("switch_tti_s", sc.events["switch_tti_s"])
         rec = super().episode_record(meta)
         meta["scenarios"] = self.scenario_scores(rec)
         meta["scenario_spans"] = [[sc.name, *self._span_times(rec, sc)] for sc in self.scenarios]

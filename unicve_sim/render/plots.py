@@ -37,7 +37,7 @@ def panels_for(channels: Sequence[str]) -> list[str]:
         out.append("narrow_road")
     if {"thw_leader_s", "thw_follower_s"} <= ch and "lane_change_active" in ch:
         out.append("lane_change")
-    if any(c.startswith("tti/") for c in ch):
+    if "tti_oncoming_s" in ch:
         out.append("left_turn")
     if "dist_crosswalk_m" in ch:
         out.append("crosswalk")
@@ -96,8 +96,12 @@ def plot_episode(record: Mapping[str, Any], out: str | Path, kinds: Sequence[str
             ax.set_ylabel("THW (s, clipped at 10)")
             ax.legend(fontsize=7, loc="upper right")
         elif kind == "left_turn":
-            for i, c in enumerate(sorted(x for x in a if x.startswith("tti/"))):
+            ttis = sorted(x for x in a if x.startswith("tti/") and np.isfinite(a[x]).any())
+            for c in ttis:
                 ax.plot(t, _finite_or_nan(a[c], _TTI_CLIP_S), lw=1.0, label=f"TTI {c[4:]}")
+            if "tti_oncoming_s" in a:
+                ax.plot(t, _finite_or_nan(a["tti_oncoming_s"], _TTI_CLIP_S), color="k", lw=1.5,
+                        label="TTI of the next oncoming vehicle")
             if "switch_tti_s" in meta:
                 ax.axhline(float(meta["switch_tti_s"]), color="0.4", ls="--", lw=1, label="yield/go switch TTI")
             ax.set_ylabel(f"TTI (s, clipped at {_TTI_CLIP_S:.0f})")
