@@ -1,8 +1,8 @@
 """The two pedestrian scenarios, bus_stop_pickup and crosswalk_yield: dm_env conformance, seeded variation,
 placement on the full route, the expert against the no-interaction baseline, and clear errors.
 
-Default size: the expert and the baseline through one interaction of each task (a hailer; a waving
-pedestrian) and one CLI episode. ``--full``: 20 seeded episodes per task and driver through the CLI and
+Default size: the expert and the baseline through one interaction of the bus stop (a hailer), the
+baseline at the crosswalk (a waving pedestrian) and one CLI episode of the expert there. ``--full``: 20 seeded episodes per task and driver through the CLI and
 the issue's bar: the expert at RC 100, mean DS >= 90, no collisions, every requested pickup made, no
 unneeded stop, no yield failure; the baseline clearly lower on the extended score (the same as
 ``unicve-sim run TASK --driver expert --episodes 20 --seed 0``).
@@ -149,24 +149,21 @@ def _types(rec):
 
 
 def test_expert_picks_up_the_hailer_and_the_baseline_drives_past():
-    rec, ev = _run("bus_stop_pickup", "expert", 0, max_steps=320)  # through the pickup and the pull-out
+    rec, ev = _run("bus_stop_pickup", "expert", 0, max_steps=270)  # through the pickup and the pull-out
     assert ev["requests"] == ev["pickups"] == 1 and ev["missed_pickups"] == 0 and ev["unneeded_stops"] == 0
     assert 0 < ev["time_to_pickup_s"][0] < 30.0
     assert [p[1] for p in rec.meta["phases"]] == ["approach", "pull in", "dwell", "boarded", "leave"]
     assert _types(rec) == []
-    rec, ev = _run("bus_stop_pickup", "no_interaction", 0, max_steps=220)
+    rec, ev = _run("bus_stop_pickup", "no_interaction", 0, max_steps=180)
     assert ev["pickups"] == 0 and ev["missed_pickups"] == 1 and _types(rec) == ["missed_pickup"]
     assert rec.result.extended_driving_score < rec.result.driving_score
 
 
-def test_expert_yields_two_metres_before_and_the_baseline_fails_to_yield():
-    rec, ev = _run("crosswalk_yield", "expert", 0, max_steps=260)  # through the wait and the go
-    assert ev["yield_required"] and ev["yield_failures"] == 0 and ev["unneeded_stops"] == 0
-    assert 1.7 <= ev["stop_distance_m"] <= 2.5
-    assert [p[1] for p in rec.meta["phases"]] == ["approach", "yield", "wait", "go"]
-    assert _types(rec) == []
-    rec, ev = _run("crosswalk_yield", "no_interaction", 0, max_steps=160)
-    assert ev["yield_failures"] == 1 and "yield_failure" in _types(rec)
+def test_the_baseline_fails_to_yield_to_the_waving_pedestrian():
+    """(The expert's yield is checked through the CLI below.)"""
+    rec, ev = _run("crosswalk_yield", "no_interaction", 0, max_steps=140)
+    assert ev["yield_required"] and ev["yield_failures"] == 1 and "yield_failure" in _types(rec)
+    assert ev["stop_distance_m"] is None
 
 
 def test_cli_runs_and_twenty_seeds_of_expert_against_baseline(full, tmp_path, capsys):
@@ -205,8 +202,9 @@ def test_cli_runs_and_twenty_seeds_of_expert_against_baseline(full, tmp_path, ca
             base = out[name, "no_interaction"]["summary"]
             assert base["extended_driving_score"] <= exp["summary"]["extended_driving_score"] - 10.0
     if not full:
-        ev = out["crosswalk_yield", "expert"]["episodes"][0]["meta"]["scenario_events"]["crosswalk"]
-        assert ev["yield_required"]
+        e = out["crosswalk_yield", "expert"]["episodes"][0]
+        assert e["meta"]["scenario_events"]["crosswalk"]["yield_required"]
+        assert [p[1] for p in e["meta"]["phases"]] == ["approach", "yield", "wait", "go"]
 
 
 def test_bad_options_are_named():

@@ -32,6 +32,17 @@ class VideoConfig:
             raise ValueError(f"video size {self.width}x{self.height} must be a multiple of 16x8 for h264")
 
 
+def _scene_option():
+    """MuJoCo hides geom groups 3-5 by default; pedestrians (group 3) must show, proxies and debug not."""
+    from dm_control.mujoco import wrapper
+
+    from unicve_sim.constants import GROUP_PEDESTRIAN
+
+    opt = wrapper.core.MjvOption()
+    opt.geomgroup[GROUP_PEDESTRIAN] = 1
+    return opt
+
+
 class VideoRecorder:
     """Renders the chase camera (or any frame function) every ``1/fps`` s of simulated time.
 
@@ -62,7 +73,7 @@ class VideoRecorder:
         c = self.config
         if self._frame_fn is not None:
             return self._frame_fn(physics)
-        return physics.render(height=c.height, width=c.width, camera_id=c.camera)
+        return physics.render(height=c.height, width=c.width, camera_id=c.camera, scene_option=_scene_option())
 
     def on_substep(self, physics) -> None:
         """Called after every physics chunk; renders when a frame is due in simulated time."""
