@@ -20,7 +20,8 @@ import argparse
 import os
 import sys
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -237,7 +238,7 @@ def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int 
             progress(f"  {dense} + {fam} ...")
             try:
                 sensor_rows.append(bench_task(dense, sensor_steps, 2, {"sensors": (fam,)}, label=f"{dense} + {fam}"))
-            except Exception as e:  # a family that cannot run here is reported, the others still run
+            except Exception as e:  # noqa: BLE001 (a family that cannot run here is reported, the others still run)
                 sensor_rows.append({"task": f"{dense} + {fam}", "note": f"failed: {type(e).__name__}: {e}"})
     peers = [bench_peer(p, peer_seconds) for p in PEERS] if peer_seconds > 0 else []
     peers.append({"peer": "MetaDrive 0.4.3", "note": "not measured: it downloads its assets at first start, "
