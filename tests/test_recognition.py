@@ -195,6 +195,23 @@ def test_fast_inference_path_gives_the_training_graph_logits():
     torch.testing.assert_close(fast, ref.detach(), atol=1e-5, rtol=1e-5)
 
 
+def test_traced_recogniser_matches_the_eager_model():
+    from agents.recognition.inference import TracedRecogniser
+
+    torch.manual_seed(1)
+    model = build_model(ModelConfig(name="hgnn_mstf", width=8)).eval()
+    fast = TracedRecogniser(model)
+    x = torch.randn(2, 7, 4, 40, 25)
+    for seen in ((1, 0, 0, 1), (1, 1, 1, 1), (0, 0, 1, 0)):
+        mask = (torch.rand(2, 4, 40, 25) > 0.3).float() * torch.tensor(seen, dtype=torch.float32)[None, :, None, None]
+        with torch.inference_mode():
+            want = model(x * mask[:, None], mask)
+        torch.testing.assert_close(fast(x * mask[:, None], mask), want, atol=1e-5, rtol=1e-5)
+    assert len(fast._graphs) == 3 and fast.traced  # one graph per set of views seen
+    fast(x * mask[:, None], mask)
+    assert len(fast._graphs) == 3
+
+
 def test_unobserved_joints_do_not_leak_through_the_spatial_hypergraph():
     conv = build_model(ModelConfig(name="hgnn_spa", width=8)).branches["spatial"].spatial[0]
     x = torch.randn(1, 1, 1, 25, 8)

@@ -70,6 +70,15 @@ class InputConfig:
         return cls(**d)
 
 
+def _nanmedian_rows(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=1)`` (NaN for all-NaN rows), without its masked-array overhead."""
+    srt = np.sort(a, axis=1)  # NaN sorts last
+    k = np.isfinite(a).sum(axis=1)
+    lo = np.take_along_axis(srt, np.maximum(k - 1, 0)[:, None] // 2, axis=1)[:, 0]
+    hi = np.take_along_axis(srt, (k // 2)[:, None], axis=1)[:, 0]
+    return np.where(k > 0, 0.5 * (lo + hi), np.nan)
+
+
 def _normalise_2d(uv: np.ndarray, vis: np.ndarray) -> np.ndarray:
     """Image coordinates (N, T, V, 2) -> offsets from the visible centroid over the skeleton's height."""
     w = vis[..., None].astype(np.float64)
@@ -79,11 +88,8 @@ def _normalise_2d(uv: np.ndarray, vis: np.ndarray) -> np.ndarray:
     big = np.where(vis, uv[..., 1], -np.inf).max(axis=2)  # (N, T)
     small = np.where(vis, uv[..., 1], np.inf).min(axis=2)
     extent = np.where(vis.sum(axis=2) >= 4, big - small, np.nan)  # frames with enough joints
-    enough = np.isfinite(extent).any(axis=1)
-    height = np.full(len(extent), 1.0)
-    if enough.any():
-        height[enough] = np.nanmedian(extent[enough], axis=1)
-    height = np.where(height > 1e-3, height, 1.0)
+    height = _nanmedian_rows(extent)
+    height = np.where(np.isfinite(height) & (height > 1e-3), height, 1.0)
     out = (uv - centre[:, None, None, :]) / height[:, None, None, None]
     return np.where(vis[..., None], out, 0.0)
 

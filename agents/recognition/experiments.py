@@ -130,7 +130,7 @@ def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
             "train_rows": len(train_rows), "test_rows": len(test_rows), "parameters": parameter_count(model),
             "train_seconds": float(sum(h["seconds"] for h in history)),
             "final_train_acc": float(history[-1]["train_acc"]), "wall_seconds": time.perf_counter() - t0,
-            "run_dir": str(run_dir)}
+            "trained_now": bundle is None, "run_dir": str(run_dir)}
 
 
 def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -> dict[str, dict[str, float]]:
@@ -138,7 +138,8 @@ def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -
     import torch
 
     from agents.recognition.data import load_dataset, tensor_set
-    from agents.recognition.evaluate import inference_time
+    from agents.recognition.evaluate import inference_time, median_time
+    from agents.recognition.inference import TracedRecogniser
     from agents.recognition.models import ModelConfig, build_model, parameter_count
 
     icfg = InputConfig()
@@ -155,6 +156,10 @@ def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -
                      "cpu_ms_per_sequence_batch8": 1e3 * inference_time(model, one.x, one.mask, repeats) / 8,
                      "wall_ms_per_sequence": 1e3 * inference_time(model, one.x[:1], one.mask[:1], repeats,
                                                                   clock="wall")}
+        traced = TracedRecogniser(model)
+        torch.set_num_threads(1)
+        out[name]["cpu_ms_per_sequence_traced"] = 1e3 * median_time(
+            lambda f=traced: f(one.x[:1], one.mask[:1]), repeats)
     return out
 
 
@@ -233,7 +238,10 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
                                                    "visible_fraction": meta["counts"]["visible_fraction"],
                                                    "splits": meta["splits"], "generator_config": meta["config"]},
               "classes": classes, "table": table, "models": timing, "plots": plots,
-              "training_wall_seconds": train_wall, "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"]))}
+              "training_wall_seconds": train_wall,
+              "runs_trained_in_this_invocation": int(sum(r["trained_now"] for r in runs)),
+              "sum_of_run_training_seconds": float(sum(r["train_seconds"] for r in runs)),
+              "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"]))}
     if intention:
         from agents.recognition.intent import default_checkpoint
 
@@ -266,17 +274,20 @@ def results_markdown(result: dict[str, Any]) -> str:
              f"(x2 in the last layer), one CPU thread per run, seeds {cfg['seeds']}. Accuracy on the test rows "
              f"after the last epoch (no model selection on the test set); mean +- sample std over seeds."), "",
              "| model | " + " | ".join(f"{PROTOCOL_LABELS[p]} acc. (%)" for p in cfg["protocols"]) +
-             " | parameters | CPU ms / sequence (batch 1) | CPU ms / sequence (batch 8) | wall ms (batch 1) |",
-             "|---|" + "---|" * len(cfg["protocols"]) + "---|---|---|---|"]
+             " | parameters | CPU ms / sequence (batch 1) | same, traced | CPU ms / sequence (batch 8) |"
+             " wall ms (batch 1) |",
+             "|---|" + "---|" * len(cfg["protocols"]) + "---|---|---|---|---|"]
     for m in cfg["models"]:
         cells = [_fmt_pct(result["table"][p][m]["accuracy_mean"], result["table"][p][m]["accuracy_std"])
                  for p in cfg["protocols"]]
         t = result["models"][m]
         lines.append(f"| {MODEL_LABELS[m]} | " + " | ".join(cells) +
-                     f" | {t['parameters']:,} | {t['cpu_ms_per_sequence']:.1f} | {t['cpu_ms_per_sequence_batch8']:.1f} |"
-                     f" {t.get('wall_ms_per_sequence', float('nan')):.1f} |")
-    lines += ["", "CPU ms: median thread CPU time of one forward pass, one torch thread (time waiting for a core "
-              "shared with other jobs left out); wall ms: elapsed time on the shared machine while measuring.",
+                     f" | {t['parameters']:,} | {t['cpu_ms_per_sequence']:.1f} | {t['cpu_ms_per_sequence_traced']:.1f} |"
+                     f" {t['cpu_ms_per_sequence_batch8']:.1f} | {t['wall_ms_per_sequence']:.1f} |")
+    lines += ["", ("CPU ms: median thread CPU time of one forward pass, one torch thread (time waiting for a core "
+                   "shared with other jobs left out); traced: the frozen TorchScript graph the intention module "
+                   "runs (agents/recognition/inference.py); wall ms: elapsed time on the shared machine while "
+                   "measuring."),
               "", "Per-seed accuracies:", ""]
     for p in cfg["protocols"]:
         for m in cfg["models"]:
@@ -286,8 +297,12 @@ def results_markdown(result: dict[str, Any]) -> str:
                          + f" (train rows {r['train_rows']}, test rows {r['test_rows']}, final train acc. "
                            f"{100 * r['final_train_acc_mean']:.1f}, {r['train_seconds_mean']:.0f} s a run)")
     lines += ["", "Confusion matrices (summed over seeds): `docs/recognition/confusion/<protocol>_<model>.png`.", "",
-              (f"Training wall time of the table: {result['training_wall_seconds'] / 60:.1f} min; whole command "
-              f"{result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} min."), ""]
+              (f"Runs trained by this invocation: {result['runs_trained_in_this_invocation']} of {len(result['runs'])} "
+               f"(the others were read back from their run directories); training wall time of those: "
+               f"{result['training_wall_seconds'] / 60:.1f} min; whole command "
+               f"{result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} min. Sum over all runs of "
+               f"their training time (elapsed, two runs in parallel): {result['sum_of_run_training_seconds'] / 60:.1f} "
+               f"min."), ""]
     if "intention" in result:
         lines += intention_markdown(result["intention"])
     return "\n".join(lines) + "\n"

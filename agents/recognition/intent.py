@@ -34,6 +34,7 @@ import torch
 from torch.nn import functional as F
 
 from agents.recognition.data import build_inputs
+from agents.recognition.inference import TracedRecogniser
 from agents.recognition.regions import REGION_NAMES, Region, RegionMap
 from unicve_sim.behaviours.motions import Behaviour
 from unicve_sim.road.network import RoadNetwork
@@ -149,11 +150,13 @@ class PedestrianIntent:
     P pedestrians; ``agents.recognition.window.SkeletonHistory`` makes them from a scene's skeleton
     observable) and the pedestrians' world positions. ``threads`` sets torch's process-wide thread count
     (1 by default: several threads on a small window only add synchronisation, badly so on shared cores);
-    None leaves it alone.
+    None leaves it alone. ``traced`` runs the recogniser as frozen TorchScript graphs
+    (``agents.recognition.inference``), about twice as fast on one window.
     """
 
     def __init__(self, net: RoadNetwork | None = None, checkpoint: str | Path | None = None,
-                 config: IntentConfig = IntentConfig(), table: np.ndarray | None = None, threads: int | None = 1):
+                 config: IntentConfig = IntentConfig(), table: np.ndarray | None = None, threads: int | None = 1,
+                 traced: bool = True):
         from agents.recognition.train import load_bundle
         from unicve_sim.road import build_town
 
@@ -163,6 +166,7 @@ class PedestrianIntent:
         self.regions = RegionMap(net if net is not None else build_town(), grid=config.grid,
                                  stop_margin=config.stop_margin)
         self.model, self.input_config, bundle = load_bundle(checkpoint or default_checkpoint())
+        self._forward = TracedRecogniser(self.model) if traced else self.model
         self.classes = list(bundle["classes"])
         if self.classes != [b.name.lower() for b in Behaviour]:
             raise ValueError(f"checkpoint classes {self.classes} are not the Behaviour classes")
@@ -177,8 +181,14 @@ class PedestrianIntent:
         single = j3.ndim == 3
         if single:
             j3, views2d, visible = j3[None], np.asarray(views2d)[None], np.asarray(visible)[None]
-        x, m = build_inputs(j3, views2d, visible, self.input_config)
-        return F.softmax(self.model(torch.from_numpy(x), torch.from_numpy(m)), dim=1).numpy().astype(float)
+        x, m = (torch.from_numpy(a) for a in build_inputs(j3, views2d, visible, self.input_config))
+        # pedestrians seen by the same cameras run as one batch: the recogniser skips the views nobody saw
+        seen = (m.amax(dim=(2, 3)) > 0).numpy()
+        out = np.zeros((len(m), len(self.classes)))
+        for pattern in np.unique(seen, axis=0):
+            rows = torch.as_tensor(np.flatnonzero(np.all(seen == pattern, axis=1)))
+            out[rows.numpy()] = F.softmax(self._forward(x[rows], m[rows]), dim=1).numpy()
+        return out
 
     def region_probabilities(self, xy: np.ndarray) -> np.ndarray:
         """(P, 5) mu(pos in R) of world positions ``xy`` (P, 2)."""
