@@ -68,25 +68,44 @@ def make_expert():
 
 
 class _Replay:
-    """What the raw-physics replay needs: the state at the start of each timed block, every step's controls."""
+    """What the raw-physics replay needs: the state at the start of each timed block and, per physics
+    chunk, the controls and the spring anchors the Python hooks left for it."""
 
     def __init__(self) -> None:
-        self.blocks: list[tuple[dict[str, np.ndarray], list[np.ndarray]]] = []
+        self.blocks: list[tuple[dict[str, np.ndarray], list[tuple[int, np.ndarray, np.ndarray]]]] = []
+        self._recording = False
+
+    def attach(self, env) -> None:
+        """Record every ``physics.step(n)`` the environment makes (n substeps, ctrl, qpos_spring)."""
+        physics = env.physics
+        step = physics.step
+
+        def recording_step(nstep: int = 1):
+            if self._recording and self.blocks:
+                self.blocks[-1][1].append((int(nstep), physics.data.ptr.ctrl.copy(),
+                                           physics.model.ptr.qpos_spring.copy()))
+            return step(nstep)
+
+        physics.step = recording_step
 
     def start_block(self, physics) -> None:
         d, m = physics.data.ptr, physics.model.ptr
         state = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(), "time": np.array(d.time),
                  "qpos_spring": m.qpos_spring.copy(), "dof_frictionloss": m.dof_frictionloss.copy()}
         self.blocks.append((state, []))
+        self._recording = True
 
-    def record_step(self, physics) -> None:
-        self.blocks[-1][1].append(physics.data.ptr.ctrl.copy())
+    @property
+    def substeps(self) -> int:
+        return sum(n for _, chunks in self.blocks for n, _, _ in chunks)
 
 
 def time_env_steps(env, driver, steps: int, repeats: int, replay: _Replay | None = None) -> dict[str, float]:
     """Seconds per ``env.step`` (driver excluded), CPU and wall: median and IQR over ``repeats`` blocks of
     ``steps`` steps after one warm-up block. Each block starts from a reset."""
     cpu, wall = [], []
+    if replay is not None:
+        replay.attach(env)
     for r in range(repeats + 1):
         ts = env.reset()
         driver.reset(env)
@@ -99,8 +118,6 @@ def time_env_steps(env, driver, steps: int, repeats: int, replay: _Replay | None
             ts = env.step(a)
             c += time.thread_time() - c0
             w += time.perf_counter() - w0
-            if replay is not None and r:
-                replay.record_step(env.physics)
             if ts.last():
                 ts = env.reset()
                 driver.reset(env)
@@ -109,22 +126,29 @@ def time_env_steps(env, driver, steps: int, repeats: int, replay: _Replay | None
         if r:
             cpu.append(c / steps)
             wall.append(w / steps)
+    if replay is not None:
+        replay._recording = False
     return {"cpu_s": _med(cpu), "cpu_iqr_s": _iqr(cpu), "wall_s": _med(wall), "wall_iqr_s": _iqr(wall),
             "cpu_min_s": float(min(cpu))}
 
 
-def time_raw_physics(env, replay: _Replay, substeps_per_step: int) -> dict[str, float]:
+def time_raw_physics(env, replay: _Replay) -> dict[str, float]:
     """Seconds per bare ``mj_step`` replaying the recorded blocks on a fresh MjData of the same model
-    (CPU and wall; median over blocks). The model's run-time parameters are restored afterwards."""
+    (CPU and wall; median over blocks): each chunk's controls and spring anchors, and MuJoCo's sleeping
+    as the environment runs it (the same wake bookkeeping, a few microseconds of numpy a chunk). The
+    model's run-time parameters are restored afterwards."""
     import mujoco
+
+    from unicve_sim.sleep import TreeSleep
 
     m = env.physics.model.ptr
     keep = {"qpos_spring": m.qpos_spring.copy(), "dof_frictionloss": m.dof_frictionloss.copy()}
     d = mujoco.MjData(m)
+    sleep = TreeSleep(m, d, env.sleep.config, tuple(int(b) for b in env.sleep.never_bodies))
     cpu, wall = [], []
     try:
-        for state, ctrls in replay.blocks:
-            if not ctrls:
+        for state, chunks in replay.blocks:
+            if not chunks:
                 continue
             d.qpos[:], d.qvel[:], d.act[:] = state["qpos"], state["qvel"], state["act"]
             d.time = float(state["time"])
@@ -132,10 +156,12 @@ def time_raw_physics(env, replay: _Replay, substeps_per_step: int) -> dict[str, 
             m.dof_frictionloss[:] = state["dof_frictionloss"]
             mujoco.mj_forward(m, d)
             w0, c0 = time.perf_counter(), time.thread_time()
-            for ctrl in ctrls:
+            for nstep, ctrl, spring in chunks:
                 d.ctrl[:] = ctrl
-                mujoco.mj_step(m, d, substeps_per_step)
-            n = len(ctrls) * substeps_per_step
+                m.qpos_spring[:] = spring
+                sleep.wake_changed()
+                mujoco.mj_step(m, d, nstep)
+            n = sum(c[0] for c in chunks)
             cpu.append((time.thread_time() - c0) / n)
             wall.append((time.perf_counter() - w0) / n)
     finally:
@@ -153,7 +179,8 @@ def bench_task(name: str, steps: int, repeats: int, options: dict | None = None,
     drv = make_expert()
     replay = _Replay()
     step = time_env_steps(env, drv, steps, repeats, replay)
-    raw = time_raw_physics(env, replay, N_SUBSTEPS)
+    raw = time_raw_physics(env, replay)
+    awake = _awake_fraction(env, drv, min(steps, 100))
     m = env.physics.model
     w = env.task.world
     row = {"task": label or name, "actors": int(w.n_actors), "nv": int(m.nv), "ngeom": int(m.ngeom),
@@ -165,9 +192,24 @@ def bench_task(name: str, steps: int, repeats: int, options: dict | None = None,
            "python_ms_per_step": (step["cpu_s"] - N_SUBSTEPS * raw["cpu_s"]) * 1e3,
            "overhead_ratio": step["cpu_s"] / (N_SUBSTEPS * raw["cpu_s"]),
            "overhead_ratio_wallclock": step["wall_s"] / (N_SUBSTEPS * raw["wall_s"]),
-           "driver": drv.__class__.__name__, "options": dict(options or {})}
+           "awake_dof_fraction": awake, "driver": drv.__class__.__name__,
+           "options": {k: (v if isinstance(v, (int, float, str, bool, tuple, list)) else repr(v))
+                       for k, v in (options or {}).items()}}
     env.close()
     return row
+
+
+def _awake_fraction(env, driver, steps: int) -> float:
+    """Mean share of dofs MuJoCo integrates (the rest sleep) over ``steps`` steps from a reset."""
+    ts = env.reset()
+    driver.reset(env)
+    shares = []
+    for _ in range(steps):
+        ts = env.step(driver.act(ts))
+        shares.append(env.sleep.awake_fraction())
+        if ts.last():
+            break
+    return float(np.mean(shares)) if shares else 1.0
 
 
 def bench_peer(name: str, seconds: float) -> dict[str, Any]:
@@ -232,6 +274,13 @@ def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int 
         progress(f"  {n} ...")
         rows.append(bench_task(n, steps, repeats))
     by_name = {r["task"]: r for r in rows}
+    # the same dense scene without MuJoCo sleeping and with every pedestrian simulated: the "before"
+    from unicve_sim.sleep import SleepConfig
+
+    progress(f"  {dense} (sleep off, every pedestrian simulated) ...")
+    rows.append(bench_task(dense, steps, repeats, {"sleep": SleepConfig(enabled=False),
+                                                   "pedestrian_physics_radius_m": float("inf")},
+                           label=f"{dense} (sleep off, all pedestrians simulated)"))
     sensor_rows = []
     if sensor_steps > 0:
         for fam in SENSOR_FAMILIES:

@@ -54,15 +54,18 @@ def make_task(name: str, **options: Any):
 
 
 def load(name: str, seed: int | None = 0, time_limit: float = float("inf"), substep_chunk: int | None = None,
-         **options: Any) -> composer.Environment:
+         sleep=None, **options: Any) -> composer.Environment:
     """A ``dm_control.composer.Environment`` for task ``name``; same seed, same episode.
 
     ``substep_chunk`` physics steps run between Python hooks (see `unicve_sim.env`); 1 gives composer's
-    plain per-substep loop.
+    plain per-substep loop. ``sleep`` (a :class:`unicve_sim.sleep.SleepConfig`) sets MuJoCo's sleeping
+    of actors at rest (on by default).
     """
     from unicve_sim.env import DEFAULT_CHUNK, DrivingEnvironment
+    from unicve_sim.sleep import SleepConfig
 
     task = make_task(name, **options)
     return DrivingEnvironment(task, substep_chunk=substep_chunk or DEFAULT_CHUNK, time_limit=time_limit,
+                              sleep=SleepConfig() if sleep is None else sleep,
                               random_state=seed, strip_singleton_obs_buffer_dim=True,
                               raise_exception_on_physics_error=True)

@@ -181,6 +181,11 @@ class DrivingTask(composer.Task):
         """``[throttle 0..1, brake 0..1, steer -1..1]``, not the raw actuators behind it."""
         return specs.BoundedArray((3,), np.float64, ACTION_LOW, ACTION_HIGH, name="\t".join(ACTION_NAMES))
 
+    def never_sleep_bodies(self, physics) -> tuple[int, ...]:
+        """Bodies whose trees MuJoCo must never put to sleep: the ego bus (its brakes and drive act
+        through model parameters, which do not wake a tree)."""
+        return tuple(int(b) for b in np.unique(physics.model.geom_bodyid[self.bus.geom_ids(physics)]))
+
     def initialize_episode(self, physics, random_state) -> None:
         lo, hi = self.config.signal_offset_range_s
         offset = float(random_state.uniform(lo, hi)) if hi > lo else lo
@@ -488,12 +493,44 @@ class DrivingTask(composer.Task):
         out[:k, 3] = yaw
         return out
 
+    def set_signal_plan(self, plan) -> None:
+        """Make ``plan`` (anything with ``groups``, ``states(t)`` and ``time_to_change(t, group)``) the
+        controller of its signal groups for this episode, replacing the plan that held them; plans are
+        rebuilt at every reset, before the scenarios initialise, so scenarios call this from their
+        ``initialize``. A plan may take over whole plans only, not split one."""
+        groups = tuple(plan.groups)
+        unknown = [g for g in groups if g not in self.signal_groups]
+        if unknown:
+            raise ValueError(f"signal plan names unknown groups {unknown}; groups: {self.signal_groups}")
+        plans = list(self._plans)
+        hit = [i for i, p in enumerate(plans) if set(p.groups) & set(groups)]
+        for i in hit:
+            if not set(plans[i].groups) <= set(groups):
+                raise ValueError(f"signal plan over {groups} would split the plan over {plans[i].groups}")
+        plans = [p for i, p in enumerate(plans) if i not in hit]
+        plans.insert(hit[0] if hit else len(plans), plan)
+        self._plans = tuple(plans)
+
+    def signal_plan(self, group: str):
+        """The plan that controls ``group`` this episode."""
+        for plan in self._plans:
+            if group in plan.groups:
+                return plan
+        raise ValueError(f"no signal plan controls group {group!r}; groups: {self.signal_groups}")
+
     def signal_time_to_change(self, group: str, t: float) -> float:
         """Seconds until ``group`` changes state (privileged: drivers that know the signal plans)."""
         for plan in self._plans:
             if group in plan.groups:
                 return float(plan.time_to_change(t, group)) if hasattr(plan, "time_to_change") else float("inf")
         raise ValueError(f"no signal plan controls group {group!r}; groups: {self.signal_groups}")
+
+    def next_signal_group(self, route_s: float) -> str:
+        """The signal group of the first signalised stop line at or after ``route_s`` on the route."""
+        for s, sl in self._stop_lines:
+            if s >= route_s and sl.signal_group is not None:
+                return sl.signal_group
+        raise ValueError(f"no signalised stop line on the route after s = {route_s!r}")
 
     def next_signal(self, w: WorldState) -> tuple[float, int | None, str | None]:
         """Like :meth:`next_stop_line`, plus the stop line's signal group."""

@@ -60,7 +60,10 @@ class BusRoute(ScenarioTask):
         return ScenarioTaskConfig(**opts)
 
     def make_scenarios(self):
-        return [scenario_class(name, module)(s0, s1) for name, module, s0, s1 in route_spans(self.route)]
+        # on the route the left turn's junction is planned for the bus (the single task draws its offset)
+        options = {"left_turn": {"green_on_arrival": True}}
+        return [scenario_class(name, module)(s0, s1, **options.get(name, {}))
+                for name, module, s0, s1 in route_spans(self.route)]
 
 
 def _check_placement() -> None:

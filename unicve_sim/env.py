@@ -6,6 +6,9 @@ per chunk of ``substep_chunk`` physics steps (default 5 = 25 ms, four times a co
 integrates the chunk in C. What runs per chunk: the bus's governor and drag forces, contact checks for
 collisions, video frames. A collision of a 5 t bus leaves contact for far longer than 25 ms, so no
 contact event is missed (tests check it).
+
+Actors at rest sleep (see `unicve_sim.sleep`): before each chunk the trees whose controls or spring
+anchors moved are woken, so a parked car costs nothing until something drives it or hits it.
 """
 
 from __future__ import annotations
@@ -17,15 +20,22 @@ from dm_control import composer
 from dm_control.rl import control
 
 from unicve_sim.constants import N_SUBSTEPS
+from unicve_sim.sleep import SleepConfig, TreeSleep
 
 DEFAULT_CHUNK = 5
 
 
 class DrivingEnvironment(composer.Environment):
-    def __init__(self, task, *, substep_chunk: int = DEFAULT_CHUNK, **kwargs):
+    def __init__(self, task, *, substep_chunk: int = DEFAULT_CHUNK, sleep: SleepConfig | None = None,
+                 **kwargs):
+        sleep = SleepConfig() if sleep is None else sleep
         if not isinstance(substep_chunk, int) or substep_chunk < 1 or N_SUBSTEPS % substep_chunk:
             raise ValueError(f"substep_chunk must divide {N_SUBSTEPS} substeps, got {substep_chunk!r}")
+        if not isinstance(sleep, SleepConfig):
+            raise ValueError(f"sleep must be a SleepConfig, got {sleep!r}")
         self._chunk = substep_chunk
+        self._sleep_config = sleep
+        self._sleep: TreeSleep | None = None
         # The MJCF is fixed per task: episodes vary through physics state (poses, parked actors),
         # so the model compiles once instead of at every reset.
         kwargs.setdefault("recompile_mjcf_every_episode", False)
@@ -35,6 +45,16 @@ class DrivingEnvironment(composer.Environment):
     def substep_chunk(self) -> int:
         return self._chunk
 
+    @property
+    def sleep(self) -> TreeSleep:
+        """The sleep bookkeeping of the current compiled model (built on first use)."""
+        physics = self._physics
+        if self._sleep is None or not self._sleep.bound_to(physics):
+            never = getattr(self._task, "never_sleep_bodies", None)
+            bodies = tuple(never(physics)) if never else ()
+            self._sleep = TreeSleep(physics.model.ptr, physics.data.ptr, self._sleep_config, bodies)
+        return self._sleep
+
     def step(self, action):
         if self._reset_next_step:
             self._reset_next_step = False
@@ -43,9 +63,11 @@ class DrivingEnvironment(composer.Environment):
         hooks.before_step(proxy, action, rs)
         updater = self._observation_updater
         updater.prepare_for_next_control_step()
+        sleep = self.sleep
         try:
             for _ in range(self._n_sub_steps // self._chunk):
                 hooks.before_substep(proxy, action, rs)
+                sleep.wake_changed()
                 physics.step(self._chunk)
                 hooks.after_substep(proxy, rs)
             self._advance_updater_clock(self._n_sub_steps - 1)

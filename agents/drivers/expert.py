@@ -232,9 +232,15 @@ class CrossingTraffic:
 # -- lateral planning ---------------------------------------------------------------------------------------------
 class LaneChangePlanner:
     """Target lateral offset along the route: stay in the route's lane, overtake a persistently slow
-    leader through the left lane when its gaps are acceptable, return when the route lane is free."""
+    leader through the left lane when its gaps are acceptable, return when the route lane is free.
 
-    def __init__(self) -> None:
+    ``check_followers=False`` judges the target lane by what is ahead only (MOBIL without its safety
+    criterion): a driver that never yields to traffic coming from behind, as IDM never looks back."""
+
+    def __init__(self, check_followers: bool = True) -> None:
+        if not isinstance(check_followers, bool):
+            raise ValueError(f"check_followers must be a bool, got {check_followers!r}")
+        self.check_followers = check_followers
         self.reset()
 
     def reset(self) -> None:
@@ -334,7 +340,7 @@ class LaneChangePlanner:
             if sit.v > vl + 0.1 and gap / (sit.v - vl) < k * cfg.lc_min_ttc_s:
                 return False
         behind = inside & (hi <= sit.rear - 1.0) & (sit.rear - hi < 150.0)
-        if behind.any():
+        if behind.any() and self.check_followers:
             j = np.flatnonzero(behind)[np.argmax(hi[behind])]
             gap, vf = sit.rear - hi[j], max(sit.actor_v[j], 0.0)
             need = max(cfg.lc_follow_gap_m, cfg.lc_follow_thw_s * vf) + cfg.lc_closing_s * max(vf - sit.v, 0.0)

@@ -97,6 +97,15 @@ class Scenario:
 @dataclass(frozen=True)
 class ScenarioTaskConfig(DrivingTaskConfig):
     cast_seed: int = 0  # body proportions of the pedestrians (part of the MJCF, fixed per environment)
+    #: pedestrians farther than this from the bus are not simulated (placed at their scripted pose
+    #: once a second, see ``Pedestrian.set_dormant``); inf simulates every pedestrian all the time
+    pedestrian_physics_radius_m: float = 45.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        r = self.pedestrian_physics_radius_m
+        if not isinstance(r, (int, float)) or np.isnan(r) or r <= 0:
+            raise ValueError(f"pedestrian_physics_radius_m must be > 0 (inf allowed), got {r!r}")
 
 
 class ScenarioTask(DrivingTask):
@@ -153,6 +162,20 @@ class ScenarioTask(DrivingTask):
     def update_actors(self, physics, world: WorldState, random_state) -> None:
         for sc in self.scenarios:
             sc.before_step(self, physics, world)
+        self._pedestrian_level_of_detail(physics, world)
+
+    def _pedestrian_level_of_detail(self, physics, world: WorldState) -> None:
+        """Simulate only the pedestrians near the bus (hysteresis of 5 m against flicker)."""
+        r = self.config.pedestrian_physics_radius_m
+        if not self.pedestrians or r == float("inf"):
+            return
+        xy = np.array([p.position() for p in self.pedestrians])
+        dist = np.hypot(*(xy - world.ego_pose[None, :2]).T)
+        for ped, d in zip(self.pedestrians, dist):
+            if ped.dormant and d < r:
+                ped.set_dormant(physics, False)
+            elif not ped.dormant and d > r + 5.0:
+                ped.set_dormant(physics, True)
 
     def scenario_monitors(self, physics, world: WorldState) -> None:
         for sc in self.scenarios:

@@ -117,22 +117,6 @@ class CrosswalkSignal:
         return float(self._state_and_left(float(t))[1])
 
 
-def install_signal(task, signal: CrosswalkSignal) -> None:
-    """Make ``signal`` the plan of its group in ``task`` for this episode (the task builds fresh plans at
-    every reset, before the scenarios initialise)."""
-    group = signal.groups[0]
-    plans = list(task._plans)
-    for i, plan in enumerate(plans):
-        if group in plan.groups:
-            if len(plan.groups) != 1:
-                raise ValueError(f"signal group {group!r} shares its plan with {plan.groups}: cannot take it over")
-            plans[i] = signal
-            break
-    else:
-        plans.append(signal)
-    task._plans = tuple(plans)
-
-
 class _Geometry:
     """The crosswalk in the task's route frame, and world points from route (s, d)."""
 
@@ -197,7 +181,7 @@ class CrosswalkScenario(Scenario):
         if geo.group is None:
             raise ValueError(f"crosswalk {self.crosswalk_id!r} has no signal group")
         self.signal = CrosswalkSignal(geo.group)
-        install_signal(task, self.signal)
+        task.set_signal_plan(self.signal)
         self.variant = self.forced_variant or str(rng.choice(VARIANTS, p=VARIANT_P))
         self._rng = np.random.default_rng(int(rng.integers(1 << 31)))
         r = self._rng
@@ -412,4 +396,4 @@ class CrosswalkScenario(Scenario):
                 "path_half_width_m": self.monitor.path_half_width_m, "pedestrians": peds}
 
 
-__all__ = ["CHANNEL", "VARIANTS", "CrosswalkScenario", "CrosswalkSignal", "install_signal"]
+__all__ = ["CHANNEL", "VARIANTS", "CrosswalkScenario", "CrosswalkSignal"]

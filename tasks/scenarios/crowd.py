@@ -93,11 +93,13 @@ class CrowdTask(ScenarioTask):
 
 
 def crowd_environment(n_cars: int = 10, n_pedestrians: int = 6, seed: int | None = 0,
-                      time_limit: float = float("inf"), **options):
+                      time_limit: float = float("inf"), sleep=None, **options):
     """A :class:`~unicve_sim.env.DrivingEnvironment` of the crowd task (it is not in the task registry:
     its sizes are constructor arguments); ``options`` go to :meth:`CrowdTask.default_config`."""
     from unicve_sim.env import DrivingEnvironment
+    from unicve_sim.sleep import SleepConfig
 
     task = CrowdTask(CrowdTask.default_config(**options), n_cars=n_cars, n_pedestrians=n_pedestrians)
     return DrivingEnvironment(task, time_limit=time_limit, random_state=seed, strip_singleton_obs_buffer_dim=True,
+                              sleep=SleepConfig() if sleep is None else sleep,
                               raise_exception_on_physics_error=True)

@@ -26,6 +26,11 @@ far end when its time comes). Randomised by seed (ranges):
 The bus's waiting point is 1.5 m before its stop line (front bumper), not inside the junction: see
 :data:`WAIT_BEFORE_CONNECTOR_M`.
 
+With ``green_on_arrival`` (the full route sets it; the single task draws its own signal offset) the
+junction's plan is shifted at reset so the green shared by the bus and the stream starts 7-12 s before
+the bus's estimated arrival at its waiting point (:func:`free_drive_time`), as in the single task: the
+scenario is the permissive green, and a bus arriving on red would meet a queue, not the stream.
+
 What the component measures: phases ``approach`` (stream started), ``yield`` (the bus stands or
 creeps within 25 m before its waiting point), ``go`` (its front passes the waiting point into the
 junction), ``clear`` (its rear leaves the last conflict zone); ``hard_braking_imposed`` infractions when an oncoming car brakes harder than 3.5
@@ -35,6 +40,8 @@ profile channel ``tti_oncoming_s``: the smallest time for an oncoming car to rea
 """
 
 from __future__ import annotations
+
+import itertools
 
 from dataclasses import dataclass
 from typing import Any
@@ -65,6 +72,10 @@ WAIT_BEFORE_CONNECTOR_M = 2.0
 COURTESY_DECEL = 2.0
 COURTESY_PATIENCE_S = 15.0
 N_CARS = 8
+#: least bumper-to-bumper distance between two stream cars of one lane where they appear (m)
+SPAWN_GAP_M = 6.0
+#: the cruise speed a bus holds on the route's open road (m/s), for arrival estimates
+ROUTE_CRUISE_MPS = 11.0
 #: (approach lane, [(probability, connector, exit lane), ...]) of the opposing stream at J1
 OPPOSING = {
     "north/b1": ((0.85, "j1:north/b1>south/b1", "south/b1"), (0.15, "j1:north/b1>east/f1", "east/f1")),
@@ -110,15 +121,32 @@ def find_conflicts(route, network, connector: str, lanes) -> list[Conflict]:
     return out
 
 
+def free_drive_time(distance: float, v0: float, cruise: float = ROUTE_CRUISE_MPS, accel: float = 1.0) -> float:
+    """Seconds to cover ``distance`` (m) from ``v0`` accelerating at ``accel`` to ``cruise`` and holding it:
+    when a bus on an empty road gets somewhere (what the signal alignment plans for)."""
+    if not (np.isfinite(distance) and distance >= 0 and np.isfinite(v0) and v0 >= 0):
+        raise ValueError(f"free_drive_time needs distance >= 0 and v0 >= 0, got {distance!r}, {v0!r}")
+    v0 = min(v0, cruise)
+    t_acc = (cruise - v0) / accel
+    d_acc = 0.5 * (v0 + cruise) * t_acc
+    if d_acc >= distance:
+        return float((-v0 + np.sqrt(v0 * v0 + 2.0 * accel * distance)) / accel)
+    return float(t_acc + (distance - d_acc) / cruise)
+
+
 class LeftTurn(Scenario):
     """See the module docstring. ``s_start`` is where the stream starts; the span must hold the turn."""
 
     name = "left_turn"
 
-    def __init__(self, s_start: float, s_end: float, n_cars: int = N_CARS, **params: Any):
+    def __init__(self, s_start: float, s_end: float, n_cars: int = N_CARS, green_on_arrival: bool = False,
+                 **params: Any):
         super().__init__(s_start, s_end, **params)
         if not 4 <= int(n_cars) <= 16:
             raise ValueError(f"left_turn: n_cars must be in [4, 16], got {n_cars!r}")
+        if not isinstance(green_on_arrival, bool):
+            raise ValueError(f"left_turn: green_on_arrival must be a bool, got {green_on_arrival!r}")
+        self.green_on_arrival = green_on_arrival
         self.n_cars = int(n_cars)
         self._geometry: tuple | None = None
         self.braking = ImposedBrakingMonitor()
@@ -144,7 +172,9 @@ class LeftTurn(Scenario):
 
     # -- episode ------------------------------------------------------------------------------------------
     def initialize(self, task, physics, rng: np.random.Generator) -> None:
-        self.geometry(task)
+        _, _, _, wait = self.geometry(task)
+        if self.green_on_arrival:
+            self._align_green(task, rng, wait)
         self.braking.reset(self.cars)
         n = self.n_cars
         tr = task.traffic
@@ -211,8 +241,47 @@ class LeftTurn(Scenario):
             else:  # enters at the far end of the approach lane later
                 self.spawn_time[k] = t_arr - (L + other_in - 5.0 - half) / self.speed[k]
                 self.spawn_s[k] = 5.0
+        self._space_out(task, world.time)
         self.started = True
         self.mark(world.time, "approach")
+
+    def _align_green(self, task, rng: np.random.Generator, wait: float) -> None:
+        """Shift the junction's plan so its bus-and-stream green starts 7-12 s before the bus arrives."""
+        from dataclasses import replace
+
+        group = task.next_signal_group(self.s_start)
+        plan = task.signal_plan(group)
+        front0 = task.config.start_s + task.bus.spec.wheelbase + task.bus.spec.front_overhang
+        t_arrive = free_drive_time(max(wait - front0, 0.0), float(task.config.initial_speed))
+        green_start = t_arrive - float(rng.uniform(7.0, 12.0))
+        # the group's stage starts at cycle time c0; states(t) use (t + offset) mod cycle
+        c0 = 0.0
+        for st in plan.stages:
+            if group in st.groups:
+                break
+            c0 += st.duration
+        task.set_signal_plan(replace(plan, offset_s=float((c0 - green_start) % plan.cycle_s)))
+        self.events["green_start_s"] = round(green_start, 2)
+
+    def _space_out(self, task, now: float) -> None:
+        """Keep cars of one approach lane at least ``SPAWN_GAP_M`` apart where they appear: arrival times
+        drawn per conflict zone can put a slow car and a faster one behind it at the same spot (they
+        would spawn inside each other). A follower that does not fit moves back, or enters the lane later."""
+        for lane in set(self.approach):
+            ks = sorted((k for k in range(self.n_used) if self.approach[k] == lane),
+                        key=lambda k: (self.spawn_time[k], -self.spawn_s[k]))
+            for a, b in itertools.pairwise(ks):
+                need = 0.5 * float(task.fleet.length[self.cars[a]] + task.fleet.length[self.cars[b]]) + SPAWN_GAP_M
+                t_a, s_a, v_a = self.spawn_time[a], self.spawn_s[a], float(self.speed[a])
+                t_b = self.spawn_time[b]
+                room = s_a + v_a * (t_b - t_a) - need  # farthest the follower may be when it appears
+                if self.spawn_s[b] <= room:
+                    continue
+                if t_b <= now + 1e-9 and room >= 5.0:
+                    self.spawn_s[b] = room
+                else:
+                    self.spawn_s[b] = 5.0
+                    self.spawn_time[b] = t_a + (5.0 + need - s_a) / v_a
 
     def before_step(self, task, physics, world: WorldState) -> None:
         if not self.started:

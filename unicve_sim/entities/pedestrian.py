@@ -82,6 +82,8 @@ ROOT_ZETA = 1.0
 #: unchanged each new block is twice as long as the last, up to MAX_BLOCK_STEPS.
 BLOCK_STEPS = 200
 MAX_BLOCK_STEPS = 1600
+#: how often a dormant (not simulated) pedestrian is placed at its scripted pose (s)
+DORMANT_REFRESH_S = 1.0
 #: feed-forward lead (s): a spring k and damper b on absolute velocity trail a target moving at v by
 #: (b / k) v = (2 zeta / omega) v; commanding the target that far ahead cancels it.
 ROOT_LEAD = 2.0 * ROOT_ZETA / ROOT_OMEGA
@@ -252,6 +254,8 @@ class Pedestrian(composer.Entity):
         self._block_k = -1
         self._released = False
         self._impact_geoms: np.ndarray | None = None
+        self._dormant = False
+        self._dormant_refresh_at = 0.0
 
     # --------------------------------------------------------------------------------------- model
     def _build_model(self) -> None:
@@ -682,6 +686,33 @@ class Pedestrian(composer.Entity):
         h.ctrl[h.act_index] = pose.joints[0]
         physics.forward()
 
+    @property
+    def dormant(self) -> bool:
+        return self._dormant
+
+    def set_dormant(self, physics, dormant: bool, refresh_s: float = DORMANT_REFRESH_S) -> None:
+        """Level of detail: a dormant pedestrian is not simulated but placed at its scripted pose every
+        ``refresh_s`` seconds (MuJoCo lets it sleep in between, see `unicve_sim.sleep`); waking places
+        it at once and the servos take over again. Tasks make pedestrians far from the bus dormant,
+        as CARLA's hybrid physics mode does for far vehicles. The script runs on either way."""
+        if not (math.isfinite(refresh_s) and refresh_s > 0):
+            raise ValueError(f"refresh_s must be finite and > 0, got {refresh_s!r}")
+        dormant = bool(dormant)
+        if dormant == self._dormant or self._released:
+            return
+        self._dormant = dormant
+        self._dormant_refresh_s = float(refresh_s)
+        t = float(physics.data.time)
+        self._dormant_refresh_at = t + self._dormant_refresh_s
+        if not dormant:
+            self._place_scripted(physics, t)
+
+    def _place_scripted(self, physics, time: float) -> None:
+        self._sync_root()
+        heading, target = self._heading, self._heading_target
+        self.place(physics, self._root_xy, heading, time=time)
+        self._heading_target = target
+
     def update(self, physics, time: float) -> None:
         """Move the root springs' rest pose and the servo targets to where the motion has them at ``time``.
 
@@ -705,6 +736,16 @@ class Pedestrian(composer.Entity):
             self._sync_root()
             blk = self._compute_block(h, time, h.timestep, n)
             k = 0
+        if self._dormant:
+            self._block_k = k
+            if time >= self._dormant_refresh_at:  # teleport to the scripted sample, at rest
+                self._dormant_refresh_at = time + self._dormant_refresh_s
+                d = h.data_ptr
+                d.qpos[h.root_qpos] = h.qpos_spring[h.root_qpos] = blk["root_cmd"][k]
+                d.qpos[h.limb_qpos] = h.ctrl[h.act_index] = blk["ctrl"][k]
+                d.qvel[h.root_dof] = 0.0
+                d.qvel[h.limb_dof] = 0.0
+            return
         h.qpos_spring[h.root_qpos] = blk["root_cmd"][k]
         h.ctrl[h.act_index] = blk["ctrl"][k]
         self._block_k = k
@@ -838,6 +879,7 @@ class Pedestrian(composer.Entity):
         m.actuator_biasprm[h.act, :3] = h.bias0
         m.body_contype[h.bodies] = h.body_contype0
         self._released = False
+        self._dormant = False
         self._block = None
 
     def is_ragdoll(self, physics) -> bool:
