@@ -13,36 +13,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.metadata
 import os
-import platform
 import sys
 import time
 
 import numpy as np
 
+from bench.harness import machine_info
+
 TARGET_MS = 33.0
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("mujoco", "dm-control", "embreex", "numpy"):
-        try:
-            out[pkg] = importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            out[pkg] = "missing"
-    return out
 
 
 def _threads() -> int:
@@ -166,6 +145,7 @@ def main(argv: list[str] | None = None) -> dict:
         st["build_ms"] = build_ms[backend]
         backends[backend] = st
     model = physics.model.ptr
+    machine = machine_info()
     report = {
         "benchmark": "lidar six-unit scan",
         "n_rays": n_rays,
@@ -175,11 +155,10 @@ def main(argv: list[str] | None = None) -> dict:
         "backends": backends,
         "embree_phases_ms_median": {k: float(np.median(v)) for k, v in phases.items()},
         "agreement": agreement,
-        "machine": {"cpu_model": _cpu_model(), "cpu_count": os.cpu_count(),
+        "machine": {**machine, "cpu_model": machine["cpu"], "cpu_count": machine["cores"],
                     "cpus_used": sorted(os.sched_getaffinity(0)), "pinned_cpu": pinned,
-                    "threads_after_run": _threads(), "load_average": list(os.getloadavg()),
-                    "platform": platform.platform()},
-        "versions": _versions(),
+                    "threads_after_run": _threads(), "load_average": list(os.getloadavg())},
+        "versions": machine["versions"],
         "config": {"seed": args.seed, "repeats": args.repeats, "ngeom": int(model.ngeom),
                    "buildings": scene.n_buildings, "cars": len(scene.car_bodies),
                    "pedestrians": len(scene.pedestrian_bodies),

@@ -11,7 +11,6 @@ traffic controller from the world snapshot.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Sequence
@@ -120,7 +119,6 @@ class DrivingTask(composer.Task):
         self._on_route_cache: tuple[WorldState, tuple] | None = None
         self._step_contacts: set[int] = set()
         self._lamps_shown: np.ndarray | None = None  # the signal states the lamps show (model rgba)
-        self._route_lane_s0 = self.route.lane_s0.tolist()
         self._route_speed_limits = [float(lane.speed_limit) for lane in self.route.lanes]
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
@@ -173,9 +171,6 @@ class DrivingTask(composer.Task):
     @property
     def route_length(self) -> float:
         return self.end_s - self.config.start_s
-
-    def initialize_episode_mjcf(self, random_state) -> None:
-        pass
 
     def action_spec(self, physics):
         """``[throttle 0..1, brake 0..1, steer -1..1]``, not the raw actuators behind it."""
@@ -271,10 +266,6 @@ class DrivingTask(composer.Task):
         return float(np.min(np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T)))
 
     # -- interaction numbers ------------------------------------------------------------------------------
-    def _route_lane_index(self, s: float) -> int:
-        """Index of the route lane at route ``s`` (as ``Route.lane_at``: clamped to the first and last)."""
-        return min(max(bisect.bisect_right(self._route_lane_s0, s) - 1, 0), len(self._route_lane_s0) - 1)
-
     def front_s(self, w: WorldState) -> float:
         """Route s of the bus's front bumper."""
         s = self.bus.spec
@@ -344,7 +335,7 @@ class DrivingTask(composer.Task):
         spec = self.bus.spec
         s_a, d_a, v_a = self.actors_on_route(w)
         half_len = 0.5 * w.actor_size[:, 0]
-        lane = self.network.lane(self.route.lane_ids[self._route_lane_index(w.route_s)])
+        lane = self.network.lane(self.route.lane_ids[self.route.lane_index(w.route_s)])
         width = lane.width
         own = round(w.route_d / width)  # half to even, like np.round
         lanes = {0} | ({1} if lane.left else set()) | ({-1} if lane.right else set())
@@ -455,7 +446,7 @@ class DrivingTask(composer.Task):
         w = self._world_for(physics)
         progress = (w.route_s - self.config.start_s) / self.route_length
         return np.array([w.ego_speed, w.ego_yaw_rate, w.ego_accel, w.route_d, w.heading_error,
-                         self._route_speed_limits[self._route_lane_index(w.route_s)], progress, *self._last_action],
+                         self._route_speed_limits[self.route.lane_index(w.route_s)], progress, *self._last_action],
                         np.float32)
 
     def _obs_route_ahead(self, physics) -> np.ndarray:

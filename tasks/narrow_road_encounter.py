@@ -15,30 +15,17 @@ Time limit: the LB1.0 route timeout (0.8 s/m x 280 m + 5 s = 229 s).
 
 from __future__ import annotations
 
-from tasks.scenarios.base import ScenarioTask, ScenarioTaskConfig
+from tasks.scenarios.base import SingleScenarioTask
 from tasks.scenarios.narrow_road import NarrowRoad
 
-ROUTE = ("narrow/f0",)
-START_S = 60.0
-END_S = 340.0
-SPAN = (100.0, 300.0)
 
-
-class NarrowRoadEncounter(ScenarioTask):
+class NarrowRoadEncounter(SingleScenarioTask):
     name = "narrow_road_encounter"
     description = ("narrow two-way street (3 m lanes): wait behind a parked truck for a hidden oncoming car, then "
                    "pass it in the opposite lane and return")
-
-    @classmethod
-    def default_config(cls, **options) -> ScenarioTaskConfig:
-        opts = {"route_lanes": ROUTE, "start_s": START_S, "end_s": END_S}
-        opts.update(options)
-        return ScenarioTaskConfig(**opts)
-
-    def make_scenarios(self):
-        return [NarrowRoad(*SPAN)]
-
-    def initialize_scene(self, physics, random_state) -> None:
-        x, y, yaw = self.route.pose_at(self.config.start_s)
-        self.bus.set_pose(physics, float(x), float(y), float(yaw), float(self.rng.uniform(5.0, 7.5)))
-        super().initialize_scene(physics, random_state)
+    route_lanes = ("narrow/f0",)
+    start_s = 60.0
+    end_s_on_route = 340.0
+    span = (100.0, 300.0)
+    scenario_class = NarrowRoad
+    initial_speed_range = (5.0, 7.5)

@@ -16,30 +16,17 @@ Time limit: the LB1.0 route timeout (0.8 s/m x 450 m + 5 s = 365 s).
 
 from __future__ import annotations
 
-from tasks.scenarios.base import ScenarioTask, ScenarioTaskConfig
+from tasks.scenarios.base import SingleScenarioTask
 from tasks.scenarios.overtake import Overtake
 
-ROUTE = ("blvd/f0",)
-START_S = 200.0
-END_S = 650.0
-SPAN = (250.0, 650.0)
 
-
-class OvertakeLaneChange(ScenarioTask):
+class OvertakeLaneChange(SingleScenarioTask):
     name = "overtake_lane_change"
     description = ("overtake slow cars (3-6 m/s) on the boulevard through a safe gap in the faster left lane, then "
                    "return (450 m)")
-
-    @classmethod
-    def default_config(cls, **options) -> ScenarioTaskConfig:
-        opts = {"route_lanes": ROUTE, "start_s": START_S, "end_s": END_S}
-        opts.update(options)
-        return ScenarioTaskConfig(**opts)
-
-    def make_scenarios(self):
-        return [Overtake(*SPAN)]
-
-    def initialize_scene(self, physics, random_state) -> None:
-        x, y, yaw = self.route.pose_at(self.config.start_s)
-        self.bus.set_pose(physics, float(x), float(y), float(yaw), float(self.rng.uniform(6.0, 9.0)))
-        super().initialize_scene(physics, random_state)
+    route_lanes = ("blvd/f0",)
+    start_s = 200.0
+    end_s_on_route = 650.0
+    span = (250.0, 650.0)
+    scenario_class = Overtake
+    initial_speed_range = (6.0, 9.0)

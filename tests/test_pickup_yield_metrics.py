@@ -227,3 +227,16 @@ def test_crosswalk_signal_holds_red_until_released_then_cycles():
         sig.release(math.nan)
     with pytest.raises(ValueError, match="green_s"):
         CrosswalkSignal("g", green_s=0.0)
+
+
+def test_a_halt_at_the_stop_held_by_traffic_ahead_is_not_an_unneeded_stop():
+    s, d, v, n0 = _stop_then_leave(170.0, 80)
+    cfg = PickupConfig(BAY, OFFSET, unneeded_stop_s=3.0)
+    for held, expected in ((False, ["unneeded_stop"]), (True, [])):
+        mon = PickupMonitor(cfg, 1)
+        events = []
+        for k, (sk, dk, vk) in enumerate(zip(s, d, v)):
+            step = mon.update(k * 0.1, sk - 1.6, sk + FRONT_X, sk + DOOR_X, dk, vk, np.array([175.0]),
+                              np.array([False]), np.array([False]), held=held and n0 <= k < n0 + 10)
+            events.extend(step.events)
+        assert [e.kind for e in events] == expected

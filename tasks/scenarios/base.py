@@ -247,4 +247,30 @@ class ScenarioTask(DrivingTask):
         return [float(t[0]), float(t[-1])]
 
 
-__all__ = ["PARK_XY", "Phase", "Scenario", "ScenarioTask", "ScenarioTaskConfig"]
+class SingleScenarioTask(ScenarioTask):
+    """One scenario on a stretch of one route: the class declares the route, where the bus starts and
+    ends, the scenario's span and class, and the range of the bus's seeded initial speed."""
+
+    route_lanes: ClassVar[tuple[str, ...]] = ()
+    start_s: ClassVar[float] = 0.0
+    end_s_on_route: ClassVar[float | None] = None
+    span: ClassVar[tuple[float, float]] = (0.0, 1.0)
+    scenario_class: ClassVar[type[Scenario]] = Scenario
+    initial_speed_range: ClassVar[tuple[float, float]] = (6.0, 9.0)
+
+    @classmethod
+    def default_config(cls, **options) -> ScenarioTaskConfig:
+        opts = {"route_lanes": cls.route_lanes, "start_s": cls.start_s, "end_s": cls.end_s_on_route}
+        opts.update(options)
+        return ScenarioTaskConfig(**opts)
+
+    def make_scenarios(self):
+        return [self.scenario_class(*self.span)]
+
+    def initialize_scene(self, physics, random_state) -> None:
+        x, y, yaw = self.route.pose_at(self.config.start_s)
+        self.bus.set_pose(physics, float(x), float(y), float(yaw), float(self.rng.uniform(*self.initial_speed_range)))
+        super().initialize_scene(physics, random_state)
+
+
+__all__ = ["PARK_XY", "Phase", "Scenario", "ScenarioTask", "ScenarioTaskConfig", "SingleScenarioTask"]

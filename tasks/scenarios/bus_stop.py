@@ -42,6 +42,7 @@ from unicve_sim.behaviours.pedestrian_scripts import (
     PedestrianScript,
     SidewalkWalker,
 )
+from unicve_sim.constants import Semantic
 from unicve_sim.entities.car import CarSpec
 from unicve_sim.metrics import Infraction, InfractionType
 from unicve_sim.metrics.pickups import PickupConfig, PickupMonitor
@@ -56,6 +57,8 @@ HAILERS_P = (0.3, 0.55, 0.15)  # 0, 1, 2 hailers
 HAIL_FROM_M = 11.0
 #: a passenger this close to the door point (m) is at the door
 AT_DOOR_M = 1.2
+#: a vehicle this close ahead of the bus's front holds it: a halt then is not an unneeded stop (m)
+HELD_GAP_M = 12.0
 #: where the door is: this far behind the front bumper, this far outside the bus's right side (m)
 DOOR_BEHIND_FRONT_M = 0.8
 DOOR_OUTSIDE_M = 0.3
@@ -385,7 +388,7 @@ class BusStopScenario(Scenario):
                             or (isinstance(sc, BusStopHailer) and np.linalg.norm(self.peds[k].position() - door)
                                 < AT_DOOR_M) for k, sc in enumerate(self.scripts)])
         step = self.monitor.update(world.time, rear, front, door_s, world.route_d, world.ego_speed, ps,
-                                   self._requesting(), at_door)
+                                   self._requesting(), at_door, held=self._held_by_traffic(task, world, front))
         for ev in step.events:
             if ev.kind == "pickup":
                 self._board(task, physics, ev.index, world.time)
@@ -399,6 +402,16 @@ class BusStopScenario(Scenario):
         self._phases(world, front, rear, step)
         self.events.update(self.monitor.summary())
         self._last = (task, world)
+
+    @staticmethod
+    def _held_by_traffic(task, world: WorldState, front: float) -> bool:
+        """A vehicle within ``HELD_GAP_M`` ahead of the bus's front, across the lane and the bay."""
+        if world.n_actors == 0:
+            return False
+        s_a, d_a, _ = task.actors_on_route(world)
+        vehicle = world.actor_kind != int(Semantic.PEDESTRIAN)
+        gap = s_a - 0.5 * world.actor_size[:, 0] - front
+        return bool(np.any(vehicle & (gap > -0.5) & (gap < HELD_GAP_M) & (np.abs(d_a - world.route_d) < 2.5)))
 
     def _board(self, task, physics, k: int, time: float) -> None:
         """The passenger gets on: they leave the scene (parked with the unused pedestrians)."""

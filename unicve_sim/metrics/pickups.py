@@ -7,7 +7,8 @@ within ``lateral_tolerance_m`` of the bay centre, its door inside the bay) with 
 pickup is made when, in such a halt, the passenger has reached the door. A request is *missed* when
 the bus leaves the stop (its rear passes the bay's end) without serving it, or the episode ends after
 the bus front passed the passenger. A halt at the stop (the bus centre nearer the bay than its lane)
-that lasts ``unneeded_stop_s`` with no request pending is an *unneeded stop* (once per halt).
+that lasts ``unneeded_stop_s`` with no request pending is an *unneeded stop* (once per halt), unless
+traffic held the bus during it (``held``: a vehicle standing close ahead, e.g. another bus pulling out).
 
 Pure numpy: the scenario feeds route coordinates and the passengers' states, and turns the events
 into infractions (``missed_pickup``, ``unneeded_stop``) and episode results.
@@ -92,9 +93,10 @@ class PickupMonitor:
         return np.isfinite(self.signalled_at) & ~np.isfinite(self.picked_at) & ~self.missed
 
     def update(self, time: float, rear_s: float, front_s: float, door_s: float, d: float, speed: float,
-               passenger_s: np.ndarray, signalled: np.ndarray, at_door: np.ndarray) -> PickupStep:
+               passenger_s: np.ndarray, signalled: np.ndarray, at_door: np.ndarray, held: bool = False) -> PickupStep:
         """One control step. ``passenger_s`` (n,) route s of each passenger, ``signalled`` (n,) whether
-        they signal a request now, ``at_door`` (n,) whether they stand at the bus's door."""
+        they signal a request now, ``at_door`` (n,) whether they stand at the bus's door, ``held``
+        whether traffic ahead keeps the bus standing."""
         cfg = self.config
         t = float(time)
         nums = (t, rear_s, front_s, door_s, d, speed)
@@ -126,7 +128,7 @@ class PickupMonitor:
         pend = self.pending()
         near = np.abs(ps - door_s) <= cfg.longitudinal_tolerance_m
         serving = pend & near & halted & in_bay
-        if self._halt_start is not None and pend.any():
+        if self._halt_start is not None and (pend.any() or held):
             self._halt_needed = True
         if self._halt_start is not None and dwell >= cfg.dwell_s:
             for i in np.flatnonzero(serving & door):

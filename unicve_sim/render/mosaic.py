@@ -109,19 +109,15 @@ class SensorPhysics:
     """
 
     def __init__(self, env, rig, chassis_body: str = EGO_BODY):
-        from unicve_sim.sensors.cameras import resolve_camera_id
+        from unicve_sim.sensors.cameras import find_camera_id
 
         physics = env.physics
         model = physics.model.ptr
         self._env = env
         self.mirror = False
-        try:
-            for s in rig:
-                resolve_camera_id(model, s.name)
+        if all(find_camera_id(model, s.name) is not None for s in rig):
             self.model, self.data = model, physics.data.ptr
             return
-        except ValueError:
-            pass
         root = env.task.root_entity.mjcf_model
         xml = _with_cameras(root.to_xml_string(), chassis_body, rig)
         self.model = mujoco.MjModel.from_xml_string(xml, root.get_assets())

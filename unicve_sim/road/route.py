@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from typing import Sequence
 
 import numpy as np
@@ -29,6 +30,7 @@ class Route:
         segs = [seg for lane in lanes for seg in lane.path.segments]
         self.path = Path(segs, name, tol=0.06)
         self.lane_s0 = np.concatenate([[0.0], np.cumsum([lane.length for lane in lanes])[:-1]])
+        self._lane_s0_list = self.lane_s0.tolist()  # bisect on floats: a scalar lookup every step
         self.length = self.path.length
 
     def project(self, xy: np.ndarray, s_window: tuple[float, float] | None = None) -> FrenetPoint:
@@ -37,9 +39,12 @@ class Route:
     def pose_at(self, s):
         return self.path.pose_at(s)
 
+    def lane_index(self, s: float) -> int:
+        """Index of the lane at route ``s``, clamped to the first and the last lane."""
+        return min(max(bisect.bisect_right(self._lane_s0_list, s) - 1, 0), len(self.lanes) - 1)
+
     def lane_at(self, s: float) -> str:
-        i = int(np.clip(np.searchsorted(self.lane_s0, s, side="right") - 1, 0, len(self.lanes) - 1))
-        return self.lane_ids[i]
+        return self.lane_ids[self.lane_index(s)]
 
     def lane_offset(self, lane_id: str) -> float:
         """Route s at which ``lane_id`` starts."""

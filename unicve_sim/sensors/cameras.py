@@ -272,8 +272,9 @@ def attach_cameras(chassis_body: Any, rig: Sequence[CameraSpec]) -> list[Any]:
     return out
 
 
-def resolve_camera_id(model: Any, name: str) -> int:
-    """Id of the camera called ``name`` or, after dm_control's attachment prefixes, ``.../name``."""
+def find_camera_id(model: Any, name: str) -> int | None:
+    """Id of the camera called ``name`` or, after dm_control's attachment prefixes, ``.../name``; None
+    when the model has no such camera (an ambiguous name is an error)."""
     import mujoco
 
     exact = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
@@ -281,9 +282,15 @@ def resolve_camera_id(model: Any, name: str) -> int:
         return int(exact)
     hits = [i for i in range(model.ncam)
             if (model.camera(i).name or "").endswith("/" + name)]
-    if len(hits) == 1:
-        return hits[0]
-    if not hits:
+    if len(hits) > 1:
+        names = [model.camera(i).name for i in hits]
+        raise ValueError(f"camera name {name!r} is ambiguous in the model: {names}")
+    return hits[0] if hits else None
+
+
+def resolve_camera_id(model: Any, name: str) -> int:
+    """As :func:`find_camera_id`, but a missing camera is an error."""
+    cam = find_camera_id(model, name)
+    if cam is None:
         raise ValueError(f"no camera named {name!r} (or '.../{name}') in the model")
-    names = [model.camera(i).name for i in hits]
-    raise ValueError(f"camera name {name!r} is ambiguous in the model: {names}")
+    return cam

@@ -27,6 +27,7 @@ from unicve_sim.sensors.cameras import (
     CameraSpec,
     default_camera_rig,
     ego_from_camera,
+    find_camera_id,
     resolve_camera_id,
 )
 from unicve_sim.skeleton import NUM_JOINTS
@@ -281,12 +282,10 @@ class SkeletonView:
         self._occlusion = Occlusion(self.config)
 
     def cameras(self, physics, ego_pose: Any) -> list[CameraCalibration]:
-        if self.use_model_cameras:
-            try:
-                return calibrate_from_mujoco(physics, self.config.views)
-            except ValueError:
-                pass
-        return calibrate_from_specs(self.config.views, ego_pose)
+        model = physics.model.ptr
+        if self.use_model_cameras and all(find_camera_id(model, v.name) is not None for v in self.config.views):
+            return calibrate_from_mujoco(physics, self.config.views)
+        return calibrate_from_specs(self.config.views, ego_pose)  # a scene without the bus's cameras
 
     def observe(self, physics, ego_pose: Any) -> SkeletonObservation:
         joints = np.stack([p.joint_positions(physics) for p in self.pedestrians])

@@ -1,0 +1,88 @@
+"""Summaries of ``unicve-sim run ... --json`` files as the README's driving tables.
+
+``python -m bench.driving_tables OUT_DIR --json docs/results/driving.json --md docs/results/driving.md``
+reads every ``<task>_<driver>.json`` in ``OUT_DIR`` (the per-episode files are large: profiles) and
+writes the mean RC / DS / extended DS, infraction counts, statuses and per-scenario scores per task and
+driver, with the command that made each file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+DRIVERS = ("expert", "no_interaction")
+#: the paper's order of the route's scenarios
+SCENARIOS = ("left_turn", "bus_stop", "narrow_road", "crosswalk", "overtake")
+
+
+def summarise(path: Path) -> dict[str, Any]:
+    r = json.loads(path.read_text())
+    eps = r["episodes"]
+    counts: collections.Counter = collections.Counter()
+    statuses: collections.Counter = collections.Counter()
+    for e in eps:
+        statuses[e["result"]["status"]] += 1
+        for inf in e["infractions"]:
+            counts[inf["type"]] += 1
+    s = r["summary"]
+    out = {"task": r["task"], "driver": r["driver"], "seeds": [r["seed"], r["seed"] + len(eps) - 1],
+           "episodes": len(eps), "route_completion": s["route_completion"], "driving_score": s["driving_score"],
+           "extended_driving_score": s["extended_driving_score"], "infractions": dict(sorted(counts.items())),
+           "statuses": dict(statuses), "mean_sim_s": sum(e["result"]["duration_s"] for e in eps) / len(eps),
+           "command": f"unicve-sim run {r['task']} --driver {r['driver']} --seed {r['seed']} --episodes {len(eps)}"}
+    if "scenarios" in s and len(s["scenarios"]) > 1:
+        keys = sorted(s["scenarios"], key=lambda k: SCENARIOS.index(k) if k in SCENARIOS else len(SCENARIOS))
+        out["scenarios"] = {k: {m: s["scenarios"][k][m] for m in ("route_completion", "driving_score",
+                                                                     "extended_driving_score")} for k in keys}
+    return out
+
+
+def _fmt_inf(d: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in d.items()) or "-"
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| task | driver | episodes | RC | DS | ext DS | statuses | infractions |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        st = ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
+        lines.append(f"| {r['task']} | {r['driver']} | {r['episodes']} | {r['route_completion']:.1f} | "
+                     f"{r['driving_score']:.1f} | {r['extended_driving_score']:.1f} | {st} | {_fmt_inf(r['infractions'])} |")
+    for r in rows:
+        if "scenarios" in r:
+            lines += ["", f"{r['task']}, {r['driver']}, per scenario (mean over {r['episodes']} seeds):", "",
+                      "| scenario | RC | DS | ext DS |", "|---|---|---|---|"]
+            for k, v in r["scenarios"].items():
+                lines.append(f"| {k} | {v['route_completion']:.1f} | {v['driving_score']:.1f} | "
+                             f"{v['extended_driving_score']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from unicve_sim.io import atomic_write_json, atomic_write_text
+
+    p = argparse.ArgumentParser(prog="driving_tables", description=__doc__)
+    p.add_argument("out_dir")
+    p.add_argument("--json")
+    p.add_argument("--md")
+    a = p.parse_args(argv)
+    files = sorted(Path(a.out_dir).glob("*.json"))
+    rows = [summarise(f) for f in files]
+    order = {d: i for i, d in enumerate(DRIVERS)}
+    rows.sort(key=lambda r: (r["task"] != "bus_route", r["task"], order.get(r["driver"], 9)))
+    md = markdown(rows)
+    print(md)
+    if a.json:
+        atomic_write_json(a.json, {"rows": rows})
+    if a.md:
+        atomic_write_text(a.md, "# Driving results\n\nMade by `python -m bench.driving_tables` from the JSON of "
+                                "the commands in each row's `command` (`docs/results/driving.json`).\n\n" + md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
