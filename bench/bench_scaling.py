@@ -1,7 +1,8 @@
 """Cost per step against the number of actors: 0-40 NPC cars, 0-24 articulated pedestrians.
 
 The crowd task (the passenger route with N background cars and M walking pedestrians, driven by the
-expert) is timed at each size as in ``bench_env``: the full environment step (CPU and wall time) beside
+expert) is timed at each size as in ``bench_env``, with every actor simulated (MuJoCo sleeping and the
+pedestrians' far-away dormancy off, so the cost is per actor, not per moving actor): the full environment step (CPU and wall time) beside
 the raw ``mj_step`` replay of the same stretch, so the Python share and MuJoCo's share are separate
 curves. Per-actor cost is the least-squares slope of each curve over the sizes > 0 (the first car also turns
 the traffic controller on: a fixed cost); growth is linear when the marginal cost per actor between the
@@ -21,6 +22,7 @@ import numpy as np
 
 from bench.bench_env import bench_task, crowd_name
 from bench.harness import machine_info, markdown_table, single_thread_env, target
+from unicve_sim.sleep import SleepConfig
 
 CARS = (0, 10, 20, 40)
 PEDESTRIANS = (0, 6, 12, 24)
@@ -34,7 +36,10 @@ def sweep(kind: str, sizes: Sequence[int], steps: int, repeats: int) -> list[dic
     for n in sizes:
         cars, peds = (n, 0) if kind == "cars" else (0, n)
         print(f"  {cars} cars, {peds} pedestrians ...", flush=True)
-        r = bench_task(crowd_name(cars, peds), steps, repeats)
+        # every actor simulated all the time (no sleeping, no far-away dormancy): the sweep measures what
+        # an actor costs, not how many happen to stand at a red light in the timed stretch
+        r = bench_task(crowd_name(cars, peds), steps, repeats, {"pedestrian_physics_radius_m": float("inf"),
+                                                               "sleep": SleepConfig(enabled=False)})
         r.update(sweep=kind, n=n, cars=cars, pedestrians=peds,
                  physics_ms_per_step=r["env_step_ms"] - r["python_ms_per_step"])
         rows.append(r)

@@ -15,9 +15,9 @@ context, one ``MjrContext`` and one off-screen framebuffer with a tile (viewport
 Its ``MjrContext`` is built from a private copy of the model with sensor-grade settings: no shadows,
 no multisampling, coarse tessellation (box faces as one quad instead of 4x4, 12 slices for round
 geoms) and planes drawn as a few large quads (MuJoCo draws an infinite plane as a 200 x 200 grid, and
-a finite one at its third size as grid spacing: ~2 ms a view). Reflections, skybox, fog and haze are
-off; hidden groups (4 collision proxies, 5 debug) and all sites are never drawn. The physics model
-itself is not modified. A tile equals what ``mujoco.Renderer`` renders for that camera with the same
+a finite one at its third size as grid spacing: ~2 ms a view). Reflections, fog and haze are off; the
+skybox stays (no measurable cost: 23.7 vs 24.7 ms a seven-camera set on the route). Hidden groups (4
+collision proxies, 5 debug) and all sites are never drawn. The physics model itself is not modified. A tile equals what ``mujoco.Renderer`` renders for that camera with the same
 settings (the tests check it), culling changes no pixel.
 
 Depth comes from the same pass as RGB when both are asked for (otherwise from the flat segmentation
@@ -223,7 +223,7 @@ class CameraRenderer:
         self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
 
         self._scene = mujoco.MjvScene(model, maxgeom=max(model.ngeom + 64, 256))
-        for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG", "mjRND_HAZE",
+        for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_FOG", "mjRND_HAZE",
                      "mjRND_WIREFRAME", "mjRND_ADDITIVE", "mjRND_SEGMENT", "mjRND_IDCOLOR"):
             self._scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0
         self._option = mujoco.MjvOption()
