@@ -45,10 +45,18 @@ def screenshot(page: Path, out: Path, tmp: Path, budget_ms: int = 5000) -> np.nd
 
     if not Path(CHROMIUM).exists():
         raise RuntimeError("headless Chromium is needed: apt-get install -y chromium (CI installs it)")
-    profile = tmp / f"profile-{out.stem}"
-    cmd = [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", "--window-size=800,600",
-           f"--virtual-time-budget={budget_ms}", page.resolve().as_uri()]
-    subprocess.run(cmd, check=True, timeout=120, capture_output=True)
+    # headless Chromium now and then never settles its virtual time budget (WebGL on SwiftShader) and
+    # hangs: a fresh profile and a second try, rather than one long wait
+    for attempt in range(3):
+        profile = tmp / f"profile-{out.stem}-{attempt}"
+        cmd = [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}",
+               "--window-size=800,600", f"--virtual-time-budget={budget_ms}", page.resolve().as_uri()]
+        try:
+            subprocess.run(cmd, check=True, timeout=60, capture_output=True)
+            break
+        except subprocess.TimeoutExpired:
+            if attempt == 2:
+                raise
     return np.asarray(Image.open(out).convert("RGB")).astype(np.int32)
 
 

@@ -194,6 +194,9 @@ class _FleetHandles:
     ctrl: np.ndarray  # (n, 3) forward, lateral, yaw-rate actuators
     paint: list[np.ndarray]  # per vehicle, ids of its painted geoms
     geoms: np.ndarray  # every geom of the fleet
+    body: np.ndarray  # (n,) the body of each vehicle's joints (its chassis, holding the collision box)
+    body_contype0: np.ndarray  # (n,) their compiled collision bits
+    body_conaffinity0: np.ndarray
 
 
 class Fleet:
@@ -245,9 +248,14 @@ class Fleet:
             paint.append(np.asarray(physics.bind(list(car.paint_geoms)).element_id).ravel())
             geoms.append(np.asarray(physics.bind(car.mjcf_model.find_all("geom")).element_id).ravel())
         n = len(self.cars)
-        h = _FleetHandles(model=model, qpos=np.array(qpos, int).reshape(n, 3), qvel=np.array(qvel, int).reshape(n, 3),
+        qpos_a = np.array(qpos, int).reshape(n, 3)
+        jnt = np.array([list(model.jnt_qposadr).index(q) for q in qpos_a[:, 0]], int) if n else np.zeros(0, int)
+        body = np.asarray(model.jnt_bodyid[jnt], int)
+        h = _FleetHandles(model=model, qpos=qpos_a, qvel=np.array(qvel, int).reshape(n, 3),
                           ctrl=np.array(ctrl, int).reshape(n, 3), paint=paint,
-                          geoms=np.sort(np.concatenate(geoms)) if geoms else np.zeros(0, int))
+                          geoms=np.sort(np.concatenate(geoms)) if geoms else np.zeros(0, int), body=body,
+                          body_contype0=np.array(model.body_contype[body]),
+                          body_conaffinity0=np.array(model.body_conaffinity[body]))
         if len(self._cache) > 32:
             self._cache.pop(next(iter(self._cache)))
         self._cache[id(model)] = h
@@ -284,11 +292,19 @@ class Fleet:
         vel = np.stack([speed * np.cos(pose[:, 2]), speed * np.sin(pose[:, 2]), np.zeros(len(idx))], axis=1)
         d.qvel[h.qvel[idx]] = vel
         d.ctrl[h.ctrl[idx]] = np.stack([speed, np.zeros(len(idx)), np.zeros(len(idx))], axis=1)
+        m = physics.model.ptr  # a placed vehicle collides (a parked one does not, see park)
+        m.body_contype[h.body[idx]] = h.body_contype0[idx]
+        m.body_conaffinity[h.body[idx]] = h.body_conaffinity0[idx]
 
     def park(self, physics, index: np.ndarray) -> None:
-        """Move vehicles out of the town and stop them."""
+        """Move vehicles out of the town and stop them; out of the collision broadphase until placed
+        again (a parked vehicle far from every road touches nothing, and costs nothing to skip)."""
         idx = np.atleast_1d(np.asarray(index, dtype=int))
         self.set_state(physics, idx, self.park_pose[idx], np.zeros(len(idx)))
+        h = self.handles(physics)
+        m = physics.model.ptr
+        m.body_contype[h.body[idx]] = 0
+        m.body_conaffinity[h.body[idx]] = 0
 
     def command(self, physics, forward_speed: np.ndarray, yaw_rate: np.ndarray) -> None:
         """Body-frame forward speed and yaw rate targets for every vehicle (lateral speed target 0)."""

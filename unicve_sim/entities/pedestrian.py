@@ -193,6 +193,7 @@ class _Handles:
         self.stiffness0 = np.array(m.jnt_stiffness[self.root_joints])
         self.damping0 = np.array(m.dof_damping[self.root_dof])
         self.body_contype0 = np.array(m.body_contype[self.bodies])
+        self.body_conaffinity0 = np.array(m.body_conaffinity[self.bodies])
         self.world_masked = _mask_static_world(m)
 
 
@@ -692,8 +693,8 @@ class Pedestrian(composer.Entity):
 
     def set_dormant(self, physics, dormant: bool, refresh_s: float = DORMANT_REFRESH_S) -> None:
         """Level of detail: a dormant pedestrian is not simulated but placed at its scripted pose every
-        ``refresh_s`` seconds (MuJoCo lets it sleep in between, see `unicve_sim.sleep`); waking places
-        it at once and the servos take over again. Tasks make pedestrians far from the bus dormant,
+        ``refresh_s`` seconds (MuJoCo lets it sleep in between, see `unicve_sim.sleep`) and collides with
+        nothing (sensors still see it); waking places it at once and the servos take over again. Tasks make pedestrians far from the bus dormant,
         as CARLA's hybrid physics mode does for far vehicles. The script runs on either way."""
         if not (math.isfinite(refresh_s) and refresh_s > 0):
             raise ValueError(f"refresh_s must be finite and > 0, got {refresh_s!r}")
@@ -704,6 +705,11 @@ class Pedestrian(composer.Entity):
         self._dormant_refresh_s = float(refresh_s)
         t = float(physics.data.time)
         self._dormant_refresh_at = t + self._dormant_refresh_s
+        h = self._handles(physics)
+        m = physics.model
+        # out of the collision broadphase while dormant (a quarter of a route substep with nine people)
+        m.body_contype[h.bodies] = 0 if dormant else h.body_contype0
+        m.body_conaffinity[h.bodies] = 0 if dormant else h.body_conaffinity0
         if not dormant:
             self._place_scripted(physics, t)
 
@@ -878,6 +884,7 @@ class Pedestrian(composer.Entity):
         m.actuator_gainprm[h.act, 0] = h.gain0
         m.actuator_biasprm[h.act, :3] = h.bias0
         m.body_contype[h.bodies] = h.body_contype0
+        m.body_conaffinity[h.bodies] = h.body_conaffinity0
         self._released = False
         self._dormant = False
         self._block = None
