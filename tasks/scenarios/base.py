@@ -48,6 +48,22 @@ class Scenario:
         self._infractions: list[Infraction] = []
         self.events: dict[str, Any] = {}
 
+    # -- pedestrians in the scenario's frame ----------------------------------------------------------
+    def reset_pedestrian_sd(self) -> None:
+        self._idx: list[int] | None = None
+        self._sd_cache: tuple | None = None
+
+    def _ped_sd(self, world: WorldState) -> tuple[np.ndarray, np.ndarray]:
+        """Route (s, d) of this scenario's pedestrians in the snapshot, once per snapshot (through
+        ``self.geo.sd``, the scenario's route frame; call :meth:`reset_pedestrian_sd` each episode)."""
+        if self._sd_cache is not None and self._sd_cache[0] is world:
+            return self._sd_cache[1]
+        if self._idx is None:
+            self._idx = [world.actor_names.index(p.name) for p in self.peds]
+        out = self.geo.sd(world.actor_pose[self._idx, :2])
+        self._sd_cache = (world, out)
+        return out
+
     # -- declared at construction -------------------------------------------------------------------
     def car_specs(self) -> list[CarSpec]:
         return []

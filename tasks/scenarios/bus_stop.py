@@ -217,8 +217,7 @@ class BusStopScenario(Scenario):
         self.role = ["parked"] * n
         self.boarded = np.zeros(n, bool)
         self.holding = np.zeros(n, bool)  # at the door, waiting for the dwell to end
-        self._idx: list[int] | None = None
-        self._sd_cache: tuple | None = None
+        self.reset_pedestrian_sd()
         s0, s1 = geo.bay
         d_in = geo.platform_d[1]
         n_platform = int(r.integers(3, 6))
@@ -318,16 +317,6 @@ class BusStopScenario(Scenario):
         return out
 
     # -- per step -----------------------------------------------------------------------------------
-    def _ped_sd(self, world: WorldState) -> tuple[np.ndarray, np.ndarray]:
-        """Route (s, d) of every pedestrian in the snapshot (once per snapshot)."""
-        if self._sd_cache is not None and self._sd_cache[0] is world:
-            return self._sd_cache[1]
-        if self._idx is None:
-            self._idx = [world.actor_names.index(p.name) for p in self.peds]
-        out = self.geo.sd(world.actor_pose[self._idx, :2])
-        self._sd_cache = (world, out)
-        return out
-
     def _door_xy(self, world: WorldState) -> np.ndarray:
         x, y, yaw = world.ego_pose
         c, s = math.cos(yaw), math.sin(yaw)

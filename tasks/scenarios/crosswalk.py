@@ -195,8 +195,7 @@ class CrosswalkScenario(Scenario):
         self.triggers: list[tuple[float, bool, Callable]] = []  # (distance m or time s, by time, start)
         self._green_trigger: float | None = None
         self._green_after_leg: float | None = None
-        self._idx: list[int] | None = None
-        self._sd_cache: tuple | None = None
+        self.reset_pedestrian_sd()
         near = z.d_min - 0.35  # waiting spots just off the carriageway
         far = z.d_max + 0.35
         s_c = 0.5 * (z.s_near + z.s_far) + float(r.uniform(-0.8, 0.8))
@@ -287,16 +286,6 @@ class CrosswalkScenario(Scenario):
         self.events["green_at_s"] = round(float(self.signal.green_at), 3)
 
     # -- per step -----------------------------------------------------------------------------------
-    def _ped_sd(self, world: WorldState) -> tuple[np.ndarray, np.ndarray]:
-        """Route (s, d) of every pedestrian in the snapshot (once per snapshot)."""
-        if self._sd_cache is not None and self._sd_cache[0] is world:
-            return self._sd_cache[1]
-        if self._idx is None:
-            self._idx = [world.actor_names.index(p.name) for p in self.peds]
-        out = self.geo.sd(world.actor_pose[self._idx, :2])
-        self._sd_cache = (world, out)
-        return out
-
     def _waving(self) -> np.ndarray:
         return np.array([p.behaviour == Behaviour.WAVE_YIELD for p in self.peds])
 
