@@ -30,8 +30,7 @@ def summarise(path: Path) -> dict[str, Any]:
         for inf in e["infractions"]:
             counts[inf["type"]] += 1
     s = r["summary"]
-    out = {"task": r["task"], "driver": r["driver"], "seeds": [r["seed"], r["seed"] + len(eps) - 1],
-           "episodes": len(eps), "route_completion": s["route_completion"], "driving_score": s["driving_score"],
+    out = {"task": r["task"], "driver": r["driver"], "seed": r["seed"], "episodes": len(eps), "route_completion": s["route_completion"], "driving_score": s["driving_score"],
            "extended_driving_score": s["extended_driving_score"], "infractions": dict(sorted(counts.items())),
            "statuses": dict(statuses), "mean_sim_s": sum(e["result"]["duration_s"] for e in eps) / len(eps),
            "command": f"unicve-sim run {r['task']} --driver {r['driver']} --seed {r['seed']} --episodes {len(eps)}"}
@@ -54,7 +53,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
                      f"{r['driving_score']:.1f} | {r['extended_driving_score']:.1f} | {st} | {_fmt_inf(r['infractions'])} |")
     for r in rows:
         if "scenarios" in r:
-            lines += ["", f"{r['task']}, {r['driver']}, per scenario (mean over {r['episodes']} seeds):", "",
+            lines += ["", f"{r['task']}, {r['driver']}, per scenario (mean over {r['episodes']} episodes):", "",
                       "| scenario | RC | DS | ext DS |", "|---|---|---|---|"]
             for k, v in r["scenarios"].items():
                 lines.append(f"| {k} | {v['route_completion']:.1f} | {v['driving_score']:.1f} | "
