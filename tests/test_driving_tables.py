@@ -1,0 +1,32 @@
+"""The README's driving tables are summaries of `unicve-sim run --json` files."""
+
+from __future__ import annotations
+
+import json
+
+from bench.driving_tables import main, summarise
+
+
+def _run_file(path, task, driver, statuses, infractions):
+    eps = []
+    for st, inf in zip(statuses, infractions):
+        eps.append({"result": {"status": st, "duration_s": 100.0}, "infractions": [{"type": t} for t in inf],
+                    "meta": {}, "profiles": {}})
+    summary = {"route_completion": 75.0, "driving_score": 70.0, "extended_driving_score": 65.0,
+               "scenarios": {"overtake": {"route_completion": 100.0, "driving_score": 100.0,
+                                          "extended_driving_score": 95.0},
+                             "left_turn": {"route_completion": 50.0, "driving_score": 40.0,
+                                           "extended_driving_score": 40.0}}}
+    path.write_text(json.dumps({"task": task, "driver": driver, "seed": 3, "episodes": eps, "summary": summary}))
+
+
+def test_summary_counts_statuses_and_infractions_and_orders_scenarios(tmp_path):
+    _run_file(tmp_path / "bus_route_expert.json", "bus_route", "expert", ["completed", "blocked"],
+              [["red_light"], ["red_light", "vehicle_blocked"]])
+    row = summarise(tmp_path / "bus_route_expert.json")
+    assert row["statuses"] == {"completed": 1, "blocked": 1}
+    assert row["infractions"] == {"red_light": 2, "vehicle_blocked": 1}
+    assert list(row["scenarios"]) == ["left_turn", "overtake"]  # the paper's order
+    assert row["command"] == "unicve-sim run bus_route --driver expert --seed 3 --episodes 2"
+    assert main([str(tmp_path), "--md", str(tmp_path / "t.md"), "--json", str(tmp_path / "t.json")]) == 0
+    assert "| bus_route | expert | 2 | 75.0 | 70.0 | 65.0 |" in (tmp_path / "t.md").read_text()
