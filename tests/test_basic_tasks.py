@@ -7,51 +7,19 @@ import unittest
 
 import numpy as np
 import pytest
-from dm_env import test_utils
 
 import tasks
+from tests.task_envs import TaskEnvs
 from agents.drivers import make_driver
-from unicve_sim.env import DrivingEnvironment
 from unicve_sim.metrics import InfractionType, ProfileRecorder
 from unicve_sim.runner import DriverError, run_episode
 
 BASIC = ("car_following", "lane_change", "right_turn")
-_TASKS: dict[str, object] = {}
+ENVS = TaskEnvs()
+_task = ENVS.task
 
 
-def _task(name):
-    if name not in _TASKS:
-        _TASKS[name] = tasks.make_task(name)
-    return _TASKS[name]
-
-
-_ENVS: dict[str, DrivingEnvironment] = {}
-
-
-class _Conformance(test_utils.EnvironmentTestMixin):
-    """dm_env's conformance tests. The fresh-environment test gets a new environment; the others (which
-    reset first) share one per task, to keep the file fast."""
-
-    TASK = ""
-
-    def make_object_under_test(self):
-        if self._testMethodName == "test_step_on_fresh_environment":
-            return DrivingEnvironment(_task(self.TASK), random_state=3, strip_singleton_obs_buffer_dim=True)
-        if self.TASK not in _ENVS:
-            _ENVS[self.TASK] = DrivingEnvironment(_task(self.TASK), random_state=3,
-                                                  strip_singleton_obs_buffer_dim=True)
-        return _ENVS[self.TASK]
-
-    def tearDown(self):
-        if self.environment is not _ENVS.get(self.TASK):
-            self.environment.close()
-        unittest.TestCase.tearDown(self)
-
-    def make_action_sequence(self):
-        rng = np.random.default_rng(0)
-        for _ in range(12):
-            yield np.array([rng.uniform(0, 1), rng.uniform(0, 0.3), rng.uniform(-0.3, 0.3)])
-
+class _Conformance(ENVS.conformance(steps=12)):
     def test_episodes_differ_and_observe_the_traffic(self):
         env = self.environment
         env.reset()
@@ -88,7 +56,7 @@ def test_registry_descriptions_routes_and_time_limits():
 
 
 def test_route_timeout_is_the_lb1_rule():
-    env = DrivingEnvironment(_task("right_turn"), random_state=0, strip_singleton_obs_buffer_dim=True)
+    env = ENVS.fresh("right_turn", 0)
     env.reset()
     task = env.task
     assert task.monitor.timeout_limit_s == pytest.approx(0.8 * task.route_length + 5.0)
@@ -96,7 +64,7 @@ def test_route_timeout_is_the_lb1_rule():
 
 
 def test_profiles_have_headways_and_times_to_intersection(tmp_path):
-    env = DrivingEnvironment(_task("car_following"), random_state=1, strip_singleton_obs_buffer_dim=True)
+    env = ENVS.fresh("car_following", 1)
     env.reset()
     for _ in range(20):
         env.step(np.array([0.3, 0.0, 0.0]))
@@ -112,7 +80,7 @@ def test_profiles_have_headways_and_times_to_intersection(tmp_path):
 
 
 def test_full_throttle_crashes_into_the_lead_car():
-    env = DrivingEnvironment(_task("car_following"), random_state=0, strip_singleton_obs_buffer_dim=True)
+    env = ENVS.fresh("car_following", 0)
     run = run_episode(env, make_driver("full_throttle"), max_steps=300)
     r = run.record.result
     assert r.infractions[InfractionType.COLLISION_VEHICLE] >= 1
@@ -130,7 +98,7 @@ def test_a_bad_action_is_a_clear_error():
         def act(self, ts):
             return [0.2, float("nan"), 0.0]
 
-    env = DrivingEnvironment(_task("lane_change"), random_state=0, strip_singleton_obs_buffer_dim=True)
+    env = ENVS.fresh("lane_change", 0)
     with pytest.raises(DriverError, match="brake"):
         run_episode(env, Broken(), max_steps=3)
 

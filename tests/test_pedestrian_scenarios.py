@@ -15,9 +15,9 @@ import unittest
 
 import numpy as np
 import pytest
-from dm_env import test_utils
 
 import tasks
+from tests.task_envs import TaskEnvs
 from agents.drivers import make_driver
 from tasks.scenarios.base import ScenarioTask, ScenarioTaskConfig
 from tasks.scenarios.bus_stop import BusStopScenario
@@ -30,29 +30,9 @@ from unicve_sim.runner import run_episode
 COLLISIONS = ("collision_pedestrian", "collision_vehicle", "collision_static")
 #: one task per name, built once (building the pedestrians' bodies dominates); draws that need interaction
 _OPTIONS = {"bus_stop_pickup": {"hailers": 1}, "crosswalk_yield": {"variant": "kerb_wave"}}
-_TASKS: dict[str, object] = {}
-
-
-def _task(name):
-    if name not in _TASKS:
-        _TASKS[name] = tasks.make_task(name, **_OPTIONS[name])
-    return _TASKS[name]
-
-
-def _env(name, seed):
-    return DrivingEnvironment(_task(name), random_state=seed, strip_singleton_obs_buffer_dim=True)
-
-
-class _Conformance(test_utils.EnvironmentTestMixin):
-    TASK = ""
-
-    def make_object_under_test(self):
-        return _env(self.TASK, 3)
-
-    def make_action_sequence(self):
-        rng = np.random.default_rng(0)
-        for _ in range(10):
-            yield np.array([rng.uniform(0, 1), rng.uniform(0, 0.3), rng.uniform(-0.3, 0.3)])
+ENVS = TaskEnvs(_OPTIONS)
+_task, _env = ENVS.task, ENVS.env
+_Conformance = ENVS.conformance()
 
 
 class TestBusStopConformance(_Conformance, unittest.TestCase):

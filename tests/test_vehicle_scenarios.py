@@ -14,61 +14,19 @@ import unittest
 
 import numpy as np
 import pytest
-from dm_env import test_utils
 
 import tasks
+from tests.task_envs import TaskEnvs
 from agents.drivers import make_driver
 from tasks.scenarios.vehicle_monitors import spawn_during_step
-from unicve_sim.env import DrivingEnvironment
 from unicve_sim.metrics import InfractionType, ProfileRecorder
 from unicve_sim.runner import run_episode
 
 TASKS = ("unprotected_left_turn", "narrow_road_encounter", "overtake_lane_change")
 COLLISIONS = (InfractionType.COLLISION_PEDESTRIAN, InfractionType.COLLISION_VEHICLE, InfractionType.COLLISION_STATIC)
-_TASKS: dict[str, object] = {}
-
-
-def _task(name):
-    if name not in _TASKS:
-        _TASKS[name] = tasks.make_task(name)
-    return _TASKS[name]
-
-
-_ENVS: dict[str, DrivingEnvironment] = {}
-
-
-def _env(name, seed):
-    """One environment per task for these tests (an environment compiles its model once); re-seeding its
-    random state gives the episode a fresh environment with that seed would."""
-    if name not in _ENVS:
-        _ENVS[name] = DrivingEnvironment(_task(name), random_state=seed, strip_singleton_obs_buffer_dim=True)
-    env = _ENVS[name]
-    env.random_state.seed(seed)
-    return env
-
-
-class _Conformance(test_utils.EnvironmentTestMixin):
-    """dm_env's conformance tests. Only the fresh-environment test needs a new environment; the others
-    reset first and share the module's environment of the task (each compile costs about a second)."""
-
-    TASK = ""
-    FRESH = "test_step_on_fresh_environment"
-
-    def make_object_under_test(self):
-        if self._testMethodName == self.FRESH:
-            return DrivingEnvironment(_task(self.TASK), random_state=3, strip_singleton_obs_buffer_dim=True)
-        return _env(self.TASK, 3)
-
-    def tearDown(self):
-        if self._testMethodName == self.FRESH:
-            super().tearDown()
-        else:
-            unittest.TestCase.tearDown(self)  # the shared environment stays open
-
-    def make_action_sequence(self):
-        rng = np.random.default_rng(0)
-        for _ in range(10):
-            yield np.array([rng.uniform(0, 1), rng.uniform(0, 0.3), rng.uniform(-0.2, 0.2)])
+ENVS = TaskEnvs()
+_task, _env = ENVS.task, ENVS.env
+_Conformance = ENVS.conformance()
 
 
 class TestLeftTurnConformance(_Conformance, unittest.TestCase):
@@ -173,7 +131,7 @@ def test_hard_braking_imposed_on_an_oncoming_car():
 
 
 def _run(name, driver, seed, max_steps=None, reseed=True):
-    env = _env(name, seed) if reseed else _ENVS[name]
+    env = _env(name, seed) if reseed else ENVS.envs[name]
     run = run_episode(env, make_driver(driver), max_steps=max_steps)
     return run, run.record.result
 

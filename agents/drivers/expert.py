@@ -26,6 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
+from unicve_sim.behaviours.prediction import travel_time
 from unicve_sim.road.signals import AMBER, RED
 
 _G = 9.81
@@ -112,16 +113,6 @@ class Situation:
 
 class Constraint(Protocol):
     def limits(self, sit: Situation, cfg: ExpertConfig) -> Sequence[Limit]: ...
-
-
-def travel_time(dist: np.ndarray | float, v: float, accel: float, v_max: float) -> np.ndarray:
-    """Time to cover ``dist`` starting at ``v``, accelerating at ``accel`` up to ``v_max``."""
-    dist = np.maximum(np.asarray(dist, dtype=float), 0.0)
-    v = max(v, 0.0)
-    v_max = max(v_max, v, 0.1)
-    d_acc = (v_max ** 2 - v ** 2) / (2.0 * accel)
-    t_acc = (-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel
-    return np.where(dist <= d_acc, t_acc, (v_max - v) / accel + (dist - d_acc) / v_max)
 
 
 # -- constraints -------------------------------------------------------------------------------------------------

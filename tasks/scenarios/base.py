@@ -131,7 +131,8 @@ class ScenarioTask(DrivingTask):
     description: ClassVar[str] = "scenarios along a route"
 
     def make_scenarios(self) -> Sequence[Scenario]:
-        raise NotImplementedError
+        """The scenario components of the task, in route order (every subclass declares its own)."""
+        raise NotImplementedError(f"{type(self).__name__} must define make_scenarios()")
 
     # -- construction ----------------------------------------------------------------------------------
     def build_scene(self) -> None:

@@ -376,8 +376,10 @@ class BusStopScenario(Scenario):
         at_door = np.array([self.holding[k] or (isinstance(sc, BusStopHailer) and sc.state == "at_door")
                             or (isinstance(sc, BusStopHailer) and np.linalg.norm(self.peds[k].position() - door)
                                 < AT_DOOR_M) for k, sc in enumerate(self.scripts)])
+        halted = abs(world.ego_speed) < self.monitor.config.halt_speed  # `held` only matters in a halt
         step = self.monitor.update(world.time, rear, front, door_s, world.route_d, world.ego_speed, ps,
-                                   self._requesting(), at_door, held=self._held_by_traffic(task, world, front))
+                                   self._requesting(), at_door,
+                                   held=halted and self._held_by_traffic(task, world, front))
         for ev in step.events:
             if ev.kind == "pickup":
                 self._board(task, physics, ev.index, world.time)

@@ -41,6 +41,7 @@ profile channel ``tti_oncoming_s``: the smallest time for an oncoming car to rea
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 from dataclasses import dataclass
@@ -56,6 +57,7 @@ from tasks.scenarios.vehicle_monitors import (
     plan_positions,
     spawn_during_step,
 )
+from unicve_sim.behaviours.prediction import travel_time
 from unicve_sim.entities.car import CarSpec
 from unicve_sim.world import WorldState
 
@@ -76,6 +78,7 @@ N_CARS = 8
 SPAWN_GAP_M = 6.0
 #: the cruise speed a bus holds on the route's open road (m/s), for arrival estimates
 ROUTE_CRUISE_MPS = 11.0
+ROUTE_ACCEL = 1.0  # m/s^2, the same estimate
 #: (approach lane, [(probability, connector, exit lane), ...]) of the opposing stream at J1
 OPPOSING = {
     "north/b1": ((0.85, "j1:north/b1>south/b1", "south/b1"), (0.15, "j1:north/b1>east/f1", "east/f1")),
@@ -121,17 +124,12 @@ def find_conflicts(route, network, connector: str, lanes) -> list[Conflict]:
     return out
 
 
-def free_drive_time(distance: float, v0: float, cruise: float = ROUTE_CRUISE_MPS, accel: float = 1.0) -> float:
-    """Seconds to cover ``distance`` (m) from ``v0`` accelerating at ``accel`` to ``cruise`` and holding it:
-    when a bus on an empty road gets somewhere (what the signal alignment plans for)."""
+def free_drive_time(distance: float, v0: float) -> float:
+    """Seconds for a bus on an empty road to cover ``distance`` (m) from ``v0`` (m/s), accelerating at
+    ``ROUTE_ACCEL`` to ``ROUTE_CRUISE_MPS``: what the signal alignment plans for."""
     if not (np.isfinite(distance) and distance >= 0 and np.isfinite(v0) and v0 >= 0):
         raise ValueError(f"free_drive_time needs distance >= 0 and v0 >= 0, got {distance!r}, {v0!r}")
-    v0 = min(v0, cruise)
-    t_acc = (cruise - v0) / accel
-    d_acc = 0.5 * (v0 + cruise) * t_acc
-    if d_acc >= distance:
-        return float((-v0 + np.sqrt(v0 * v0 + 2.0 * accel * distance)) / accel)
-    return float(t_acc + (distance - d_acc) / cruise)
+    return float(travel_time(distance, min(v0, ROUTE_CRUISE_MPS), ROUTE_ACCEL, ROUTE_CRUISE_MPS))
 
 
 class LeftTurn(Scenario):
@@ -247,20 +245,12 @@ class LeftTurn(Scenario):
 
     def _align_green(self, task, rng: np.random.Generator, wait: float) -> None:
         """Shift the junction's plan so its bus-and-stream green starts 7-12 s before the bus arrives."""
-        from dataclasses import replace
-
         group = task.next_signal_group(self.s_start)
         plan = task.signal_plan(group)
         front0 = task.config.start_s + task.bus.spec.wheelbase + task.bus.spec.front_overhang
         t_arrive = free_drive_time(max(wait - front0, 0.0), float(task.config.initial_speed))
         green_start = t_arrive - float(rng.uniform(7.0, 12.0))
-        # the group's stage starts at cycle time c0; states(t) use (t + offset) mod cycle
-        c0 = 0.0
-        for st in plan.stages:
-            if group in st.groups:
-                break
-            c0 += st.duration
-        task.set_signal_plan(replace(plan, offset_s=float((c0 - green_start) % plan.cycle_s)))
+        task.set_signal_plan(dataclasses.replace(plan, offset_s=plan.offset_for_green_at(group, green_start)))
         self.events["green_start_s"] = round(green_start, 2)
 
     def _space_out(self, task, now: float) -> None:
@@ -416,7 +406,7 @@ class LeftTurn(Scenario):
                 else:
                     v0 = float(tr.v0_override[i]) if np.isfinite(tr.v0_override[i]) else 13.9
                     a = float(np.asarray(tr.params.idm.max_accel)[i])
-                    tti = float(_travel_time(d_in, v, a, max(v0, v)))
+                    tti = float(travel_time(d_in, v, a, max(v0, v)))
                 kin = 0.0 if in_zone else (d_in / v if v > 0.1 and not cleared else np.inf)
                 cars.append({"name": task.fleet.names[i], "index": i, "lane": c.lane, "tti_s": tti,
                              "tti_kinematic_s": float(kin),
@@ -432,16 +422,6 @@ class LeftTurn(Scenario):
         rear = world.route_s - task.bus.spec.rear_overhang
         tti = [c["tti_s"] for c in cars if rear < c["route_out"]]
         return {"tti_oncoming_s": float(min(tti, default=np.inf))}
-
-
-def _travel_time(dist: float, v: float, accel: float, v_max: float) -> float:
-    """Time to cover ``dist`` from speed ``v`` accelerating at ``accel`` up to ``v_max``."""
-    dist, v = max(dist, 0.0), max(v, 0.0)
-    v_max = max(v_max, v, 0.1)
-    d_acc = (v_max ** 2 - v ** 2) / (2.0 * accel)
-    if dist <= d_acc:
-        return float((-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel)
-    return float((v_max - v) / accel + (dist - d_acc) / v_max)
 
 
 __all__ = ["OPPOSING", "Conflict", "LeftTurn", "find_conflicts", "left_turn_connector"]

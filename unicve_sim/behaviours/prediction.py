@@ -17,6 +17,17 @@ import numpy as np
 
 from unicve_sim.road.route import Route
 
+
+def travel_time(dist: np.ndarray | float, v: float, accel: float, v_max: float) -> np.ndarray:
+    """Time to cover ``dist`` (m; what lies behind counts as 0) starting at ``v``, accelerating at
+    ``accel`` up to ``v_max`` and holding it: when a road user that nothing holds back gets somewhere."""
+    dist = np.maximum(np.asarray(dist, dtype=float), 0.0)
+    v = max(v, 0.0)
+    v_max = max(v_max, v, 0.1)
+    d_acc = (v_max ** 2 - v ** 2) / (2.0 * accel)
+    t_acc = (-v + np.sqrt(v * v + 2.0 * accel * dist)) / accel
+    return np.where(dist <= d_acc, t_acc, (v_max - v) / accel + (dist - d_acc) / v_max)
+
 #: Default prediction times (s): every 0.5 s up to 6 s (entry times are interpolated between samples).
 DEFAULT_TIMES = np.arange(0.0, 6.01, 0.5)
 _FAR = 1.0e6

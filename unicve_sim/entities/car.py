@@ -239,19 +239,18 @@ class Fleet:
         h = self._cache.get(id(model))
         if h is not None and h.model is model:
             return h
-        qpos, qvel, ctrl, paint, geoms = [], [], [], [], []
+        qpos, qvel, ctrl, paint, geoms, body = [], [], [], [], [], []
         for car in self.cars:
             js = physics.bind(list(car.joints))
+            body.append(int(model.jnt_bodyid[np.asarray(js.element_id).ravel()[0]]))
             qpos.append(np.asarray(js.qposadr).ravel())
             qvel.append(np.asarray(js.dofadr).ravel())
             ctrl.append(np.asarray(physics.bind(list(car.actuators)).element_id).ravel())
             paint.append(np.asarray(physics.bind(list(car.paint_geoms)).element_id).ravel())
             geoms.append(np.asarray(physics.bind(car.mjcf_model.find_all("geom")).element_id).ravel())
         n = len(self.cars)
-        qpos_a = np.array(qpos, int).reshape(n, 3)
-        jnt = np.array([list(model.jnt_qposadr).index(q) for q in qpos_a[:, 0]], int) if n else np.zeros(0, int)
-        body = np.asarray(model.jnt_bodyid[jnt], int)
-        h = _FleetHandles(model=model, qpos=qpos_a, qvel=np.array(qvel, int).reshape(n, 3),
+        body = np.array(body, int)
+        h = _FleetHandles(model=model, qpos=np.array(qpos, int).reshape(n, 3), qvel=np.array(qvel, int).reshape(n, 3),
                           ctrl=np.array(ctrl, int).reshape(n, 3), paint=paint,
                           geoms=np.sort(np.concatenate(geoms)) if geoms else np.zeros(0, int), body=body,
                           body_contype0=np.array(model.body_contype[body]),

@@ -511,8 +511,8 @@ def _serve() -> None:
     print(f"web_url={bridge.web_url}")
     try:
         bridge.run()
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:  # Ctrl-C is how the user ends the server: a normal exit
+        return
 
 
 # -- running an episode in the view ---------------------------------------------------------------------------
@@ -630,8 +630,8 @@ def main_view(args) -> int:
             try:
                 while server.proc.poll() is None:
                     time.sleep(0.5)
-            except KeyboardInterrupt:
-                pass
+            except KeyboardInterrupt:  # Ctrl-C ends the hold; the finally below stops the server
+                print("stopped", flush=True)
     finally:
         if server is not None:
             server.close()

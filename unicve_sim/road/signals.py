@@ -62,6 +62,17 @@ class SignalPlan:
             tc -= st.duration
         return out
 
+    def offset_for_green_at(self, group: str, t: float) -> float:
+        """The ``offset_s`` that makes ``group``'s green start at time ``t`` (s)."""
+        if group not in self.groups:
+            raise ValueError(f"signal plan controls {self.groups}, not {group!r}")
+        start = 0.0  # cycle time at which the group's stage starts
+        for st in self.stages:
+            if group in st.groups:
+                break
+            start += st.duration
+        return float((start - t) % self.cycle_s)
+
     def time_to_change(self, t: float, group: str) -> float:
         """Seconds until ``group`` next changes state (for drivers deciding on amber)."""
         now = self.states(t)[self.groups.index(group)]
