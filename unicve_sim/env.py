@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 
 import dm_env
+import numpy as np
 from dm_control import composer
 from dm_control.rl import control
 
@@ -40,6 +41,19 @@ class DrivingEnvironment(composer.Environment):
         # so the model compiles once instead of at every reset.
         kwargs.setdefault("recompile_mjcf_every_episode", False)
         super().__init__(task, **kwargs)
+
+    def reset(self, seed: int | None = None):
+        """Start an episode; with ``seed`` the episode is the one a fresh ``tasks.load(name, seed=seed)``
+        would start (the random state is reseeded in place, the compiled model is kept)."""
+        if seed is not None:
+            self.reseed(seed)
+        return super().reset()
+
+    def reseed(self, seed: int) -> None:
+        """Reseed the random state every episode draws from (its object stays the same)."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2 ** 32:
+            raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+        self._random_state.seed(int(seed))
 
     @property
     def substep_chunk(self) -> int:

@@ -169,6 +169,7 @@ class ScenarioTask(DrivingTask):
     def initialize_scene(self, physics, random_state) -> None:
         bus_geoms = self.bus.geom_ids(physics)
         for i, ped in enumerate(self.pedestrians):
+            ped.reset_script()
             ped.restore(physics)
             ped.place(physics, PARK_XY + np.array([3.0 * i, 0.0]), 0.0, time=0.0)
             ped.watch_impacts(bus_geoms)

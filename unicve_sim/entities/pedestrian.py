@@ -242,6 +242,12 @@ class Pedestrian(composer.Entity):
         self._handles_cache: dict[int, _Handles] = {}
         self._last_physics: Any = None
         self._last_handles: _Handles | None = None
+        self._impact_geoms: np.ndarray | None = None
+        self.reset_script()
+
+    def reset_script(self) -> None:
+        """Back to the state of a new pedestrian (standing, no blend, no cached motion block), so an
+        episode after a reset plays exactly as the first episode of a fresh environment."""
         self._motion: Motion = Motion(Behaviour.STAND, MotionParams(seed=0), self._style)
         self._motion_start = 0.0
         self._prev: tuple[Motion, float] | None = None
@@ -254,7 +260,6 @@ class Pedestrian(composer.Entity):
         self._block: dict[str, Any] | None = None
         self._block_k = -1
         self._released = False
-        self._impact_geoms: np.ndarray | None = None
         self._dormant = False
         self._dormant_refresh_at = 0.0
 
