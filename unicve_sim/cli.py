@@ -286,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
 DELEGATED = [
     ("bench", "bench.run_all", "run the benchmark suite and print its tables and targets"),
     ("recognise", "agents.recognition.cli", "pedestrian action recognition (HGNN-MSTF): train | eval"),
+    ("data", "agents.data.cli", "recorded driving datasets: `data collect --task T --out DIR` | info"),
     ("skeletons", "unicve_sim.cli_skeletons", "skeleton datasets: `skeletons generate --out DIR --samples N`"),
 ]
 

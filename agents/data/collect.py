@@ -1,0 +1,171 @@
+"""Seeded collection of driving transitions (with noise injection) into a dataset directory.
+
+Episode k is ``env.reset(seed=seed + k)`` on one environment from ``tasks.load(task, seed=seed)``: the
+same episode a fresh environment with that seed would give. With ``action_noise`` > 0 the executed
+action is the driver's plus N(0, sigma) per component, clipped to the action bounds (DART-style noise
+injection: the data shows recoveries from the states the noise pushes the bus into); both the executed
+``action`` and the driver's clean ``expert_action`` are stored.
+
+A row is one control step t: the observation and scene the driver acted on, the action, and what the
+step returned (reward terms, ``done``, ``terminated``, ``truncated``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from agents.data.scene import AGENT_FEATURES, MAX_AGENTS, MapConfig, build_map_tokens, nearest_tokens, scene_agents
+from agents.data.store import write_dataset
+
+ACTION_LOW = np.array([0.0, 0.0, -1.0])
+ACTION_HIGH = np.array([1.0, 1.0, 1.0])
+#: route statuses that end an episode on its merits (the rest are truncations).
+TERMINAL_STATUSES = ("completed", "deviated")
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to record: task, driver, episodes from ``seed``, noise, sensors, step cap, map tokens."""
+
+    task: str
+    driver: str = "expert"
+    episodes: int = 1
+    seed: int = 0
+    action_noise: float = 0.0
+    max_steps: int | None = None
+    sensors: tuple[str, ...] = ()
+    map: MapConfig = field(default_factory=MapConfig)
+    reward: bool = True  # store the unified reward's terms (agents.rl.reward)
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes!r}")
+        if not (0 <= self.seed and self.seed + self.episodes <= 2 ** 32):
+            raise ValueError(f"seed must be in [0, 2**32 - episodes), got {self.seed!r}")
+        if not (np.isfinite(self.action_noise) and self.action_noise >= 0):
+            raise ValueError(f"action_noise must be a finite sigma >= 0, got {self.action_noise!r}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps!r}")
+
+
+def code_version() -> str | None:
+    """``git rev-parse HEAD`` of the checkout this code runs from, when there is one."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def _make_reward():
+    from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward
+
+    return UnifiedReward(RewardConfig()), tuple(TERM_NAMES)
+
+
+def _ended(task, ts, steps: int, max_steps: int | None) -> tuple[bool, bool]:
+    """(terminated, truncated) of the step just taken."""
+    status = task.monitor.status.value
+    if ts.last() and task.monitor.done and status in TERMINAL_STATUSES:
+        return True, False
+    if ts.last():
+        return False, True  # timeout, blocked, stopped or the environment's time limit
+    return False, max_steps is not None and steps >= max_steps
+
+
+def _progress(iterable_total: int | None, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=iterable_total, desc=desc, unit="step", leave=False, disable=not enabled, mininterval=1.0)
+
+
+def collect(config: CollectConfig, out: str | os.PathLike | None = None, progress: bool = True,
+            overwrite: bool = False) -> tuple[TensorDict, TensorDict, dict]:
+    """Record ``config.episodes`` episodes; write them to ``out`` (when given); return
+    (transitions, map table, manifest)."""
+    import tasks
+    from agents.drivers import make_driver
+    from unicve_sim.actions import validate_action
+
+    t_start = time.perf_counter()
+    env = tasks.load(config.task, seed=config.seed, sensors=config.sensors) if config.sensors else \
+        tasks.load(config.task, seed=config.seed)
+    task = env.task
+    driver = make_driver(config.driver)
+    reward, term_names = _make_reward() if config.reward else (None, ())
+    tokens = build_map_tokens(task.network, config.map)
+    bus_size = (float(task.bus.spec.length), float(task.bus.spec.width))
+    rows: dict[str, list] = {}
+    episodes, walls = [], []
+    sim_wall = 0.0
+    for k in range(config.episodes):
+        ep_seed = config.seed + k
+        rng = np.random.default_rng([ep_seed, 0x6E6F697365])  # the noise stream of this episode
+        t0 = time.perf_counter()
+        ts = env.reset(seed=ep_seed)
+        driver.reset(env)
+        if reward is not None:
+            reward.reset(env)
+        steps = 0
+        bar = _progress(config.max_steps, f"{config.task} ep {k + 1}/{config.episodes}", progress)
+        while True:
+            world = task.world
+            agents, present = scene_agents(world, bus_size)
+            map_index, map_mask = nearest_tokens(tokens, world.ego_pose[:2], config.map)
+            obs = {name: np.asarray(v, np.float32).copy() for name, v in ts.observation.items()}
+            clean = validate_action(np.asarray(driver.act(ts), np.float64))
+            action = clean
+            if config.action_noise > 0:
+                action = np.clip(clean + rng.normal(0.0, config.action_noise, 3), ACTION_LOW, ACTION_HIGH)
+            ts = env.step(action)
+            steps += 1
+            terms = reward.step(env, action) if reward is not None else {}
+            terminated, truncated = _ended(task, ts, steps, config.max_steps)
+            row = {"agents": agents, "agent_present": present, "map_index": map_index, "map_mask": map_mask,
+                   "signal_states": np.asarray(world.signal_states, np.int64), "time": np.float32(world.time),
+                   "action": action.astype(np.float32), "expert_action": clean.astype(np.float32),
+                   "done": terminated or truncated, "terminated": terminated, "truncated": truncated,
+                   "episode": k, "episode_seed": ep_seed, "step": steps - 1,
+                   **{f"observation/{n}": v for n, v in obs.items()},
+                   **{f"reward/{n}": np.float32(terms[n]) for n in (*term_names, "reward") if term_names}}
+            for key, v in row.items():
+                rows.setdefault(key, []).append(v)
+            bar.update(1)
+            if terminated or truncated:
+                break
+        bar.close()
+        wall = time.perf_counter() - t0
+        sim_wall += wall
+        episodes.append({"episode": k, "seed": ep_seed, "steps": steps, "status": task.monitor.status.value,
+                         "route_completion": float(task.monitor.route_completion)})
+        walls.append(wall)
+    n = len(rows["step"])
+    td = TensorDict({}, batch_size=[n])
+    for key, vals in rows.items():
+        arr = torch.as_tensor(np.stack([np.asarray(v) for v in vals]))
+        td[tuple(key.split("/"))] = arr
+    map_table = TensorDict({"points": torch.as_tensor(tokens.points), "kind": torch.as_tensor(tokens.kind),
+                            "signal": torch.as_tensor(tokens.signal)}, batch_size=[tokens.n])
+    manifest = {
+        "task": config.task, "driver": config.driver, "episodes": config.episodes, "seed": config.seed,
+        "episode_seeds": [e["seed"] for e in episodes], "action_noise": config.action_noise,
+        "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
+        "map": asdict(config.map), "map_tokens": tokens.n, "signal_groups": list(tokens.signal_groups),
+        "max_agents": MAX_AGENTS, "agent_features": list(AGENT_FEATURES),
+        "reward_terms": list(term_names), "code_version": code_version(), "per_episode": episodes,
+        "control_timestep_s": float(env.control_timestep()),
+    }
+    stats = {"transitions_per_s": n / max(sim_wall, 1e-9), "wall_s": time.perf_counter() - t_start,
+             "episode_wall_s": [round(w, 3) for w in walls]}  # timings: returned, not written (bytes stay seed-determined)
+    if out is not None:
+        write_dataset(out, td, map_table, manifest, overwrite=overwrite)
+    return td, map_table, {**manifest, "stats": stats}
