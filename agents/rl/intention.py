@@ -1,0 +1,142 @@
+"""Pedestrian intentions for the r_h reward term: who asks the bus to stop for them, who asks it to yield.
+
+Two sources with one interface (``reset(env)``, ``estimate(env) -> IntentionEstimate``):
+
+* :class:`GroundTruthIntention` reads the scenarios' scripts (a hailer who still wants this bus, a
+  pedestrian waving a yield request at or on the crosswalk, or crossing on it);
+* :class:`RecognisedIntention` runs the project's HGNN-MSTF recogniser on the bus's three-view skeleton
+  observations over the last 4 s, combined with where each pedestrian stands (``agents.recognition.intent``),
+  as the paper's section 3.2.1 does; nothing of the scripts is read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class IntentionEstimate:
+    """Per pedestrian: route (s, d) of where they stand and P(pickup request), P(yield request)."""
+
+    names: tuple[str, ...]
+    s: np.ndarray
+    d: np.ndarray
+    p_pickup: np.ndarray
+    p_yield: np.ndarray
+
+    @staticmethod
+    def empty() -> "IntentionEstimate":
+        z = np.zeros(0)
+        return IntentionEstimate((), z, z, z, z)
+
+
+_TRUTH_CACHE: dict[int, tuple[object, dict]] = {}
+
+
+def scenario_truth(task, world) -> dict:
+    """``task.ground_truth(world)`` computed once per snapshot (several readers share a step)."""
+    if not hasattr(task, "ground_truth"):
+        return {}
+    hit = _TRUTH_CACHE.get(id(task))
+    if hit is not None and hit[0] is world:
+        return hit[1]
+    out = task.ground_truth(world)
+    _TRUTH_CACHE[id(task)] = (world, out)
+    return out
+
+
+class GroundTruthIntention:
+    """Intentions from the scenario scripts (privileged: for the reward, never for a policy)."""
+
+    def __init__(self, range_m: float = 8.0):
+        self.range_m = float(range_m)
+
+    def reset(self, env) -> None:
+        pass
+
+    def estimate(self, env) -> IntentionEstimate:
+        task = env.task
+        gt = scenario_truth(task, task.world)
+        names, s, d, pick, yld = [], [], [], [], []
+        for person in gt.get("bus_stop", {}).get("people", ()):
+            names.append(person["name"])
+            s.append(person["s"])
+            d.append(person["d"])
+            pick.append(float(person["intends_to_board"] and person["requesting"]))
+            yld.append(0.0)
+        for ped in gt.get("crosswalk", {}).get("pedestrians", ()):
+            names.append(ped["name"])
+            s.append(ped["s"])
+            d.append(ped["d"])
+            pick.append(0.0)
+            yld.append(float((ped["waving"] and (ped["on_crosswalk"] or ped["at_kerb"])) or ped["on_crosswalk"]))
+        if not names:
+            return IntentionEstimate.empty()
+        return IntentionEstimate(tuple(names), np.array(s), np.array(d), np.array(pick), np.array(yld))
+
+
+class RecognisedIntention:
+    """HGNN-MSTF intentions of the pedestrians within ``view_range_m`` of the bus (others: none)."""
+
+    def __init__(self, range_m: float = 8.0, view_range_m: float = 40.0, checkpoint=None):
+        from agents.recognition.intent import PedestrianIntent
+        from agents.recognition.window import SkeletonHistory
+
+        self.range_m = float(range_m)
+        self.view_range_m = float(view_range_m)
+        self._checkpoint = checkpoint
+        self._intent: PedestrianIntent | None = None
+        self._history = SkeletonHistory(frames=40)
+        self._view = None
+
+    def reset(self, env) -> None:
+        from agents.recognition.intent import PedestrianIntent
+        from unicve_sim.sensors.skeleton_view import SkeletonView
+
+        task = env.task
+        peds = list(getattr(task, "pedestrians", ()))
+        self._peds = peds
+        self._view = SkeletonView(peds) if peds else None
+        if self._intent is None and peds:
+            self._intent = PedestrianIntent(net=task.network, checkpoint=self._checkpoint)
+        self._history.clear()
+
+    def estimate(self, env) -> IntentionEstimate:
+        from agents.recognition.intent import Intention
+        from unicve_sim.sensors.skeleton_view import world_from_ego
+
+        if self._view is None:
+            return IntentionEstimate.empty()
+        task = env.task
+        w = task.world
+        obs = self._view.observe(env.physics, w.ego_pose)
+        self._history.push(obs, world_from_ego(w.ego_pose))
+        xy = np.array([p.position() for p in self._peds])
+        near = np.flatnonzero(np.hypot(*(xy - w.ego_pose[None, :2]).T) <= self.view_range_m)
+        n = len(self._peds)
+        pick, yld = np.zeros(n), np.zeros(n)
+        f = task.route.project(xy)
+        if len(near):
+            j3, uv, vis, _ = self._history.windows()
+            est = self._intent.infer(j3[near], uv[near], vis[near], xy[near])
+            pick[near] = est.intention[:, Intention.PICKUP_REQUEST]
+            yld[near] = est.intention[:, Intention.YIELD_REQUEST]
+        return IntentionEstimate(tuple(p.name for p in self._peds), np.atleast_1d(f.s), np.atleast_1d(f.d),
+                                 pick, yld)
+
+
+INTENTION_SOURCES = ("ground_truth", "recognised")
+
+
+def make_intention(name: str, range_m: float = 8.0):
+    if name == "ground_truth":
+        return GroundTruthIntention(range_m)
+    if name == "recognised":
+        return RecognisedIntention(range_m)
+    raise ValueError(f"unknown intention source {name!r}; valid: {', '.join(INTENTION_SOURCES)}")
+
+
+__all__ = ["GroundTruthIntention", "INTENTION_SOURCES", "IntentionEstimate", "RecognisedIntention",
+           "make_intention", "scenario_truth"]
