@@ -57,7 +57,7 @@ class RewardConfig:
     hard_braking_imposed: float = 10.0
     # r_h: pedestrian intention
     pickup: float = 20.0  # a passenger boards
-    passed_hailer: float = 50.0  # x P(pickup request) when the bus's rear passes a hailing person
+    passed_hailer: float = 50.0  # x P(pickup request) when the bus's rear leaves the bay of a hailing person
     passed_yield_request: float = 50.0  # x P(yield request) when the front passes yield_margin_m before them
     yield_margin_m: float = 2.0
     unneeded_stop: float = 10.0
@@ -128,6 +128,9 @@ class UnifiedReward:
             raise ValueError("UnifiedReward needs a driving task (env.task with a route monitor)")
         self._task = task
         w = task.world
+        route = task.route
+        self._bays = [(route.lane_offset(bs.lane) + bs.s_start, route.lane_offset(bs.lane) + bs.s_end)
+                      for bs in task.network.bus_stops.values() if bs.lane in route.lane_ids]
         self._counts = infraction_counts(task)
         self._prev_s = w.route_s
         self._prev_accel = w.ego_accel
@@ -188,7 +191,8 @@ class UnifiedReward:
         p["pickup"] = cfg.pickup * len(boarded - self._boarded)
         self._boarded = boarded
         near = np.abs(intent.d) <= cfg.intention_range_m
-        passed_rear = near & (self._prev_rear < intent.s) & (rear >= intent.s)
+        leave = self._pickup_lines(intent.s)
+        passed_rear = near & (self._prev_rear < leave) & (rear >= leave)
         p["passed_hailer"] = -cfg.passed_hailer * float(np.sum(intent.p_pickup[passed_rear]))
         line = intent.s - cfg.yield_margin_m
         passed_front = near & (self._prev_front < line) & (front >= line)
@@ -231,6 +235,15 @@ class UnifiedReward:
         return -cfg.reference_weight * (float(np.mean(errs)) if errs else 0.0)
 
     # -- helpers ---------------------------------------------------------------------------------------------
+    def _pickup_lines(self, s: np.ndarray) -> np.ndarray:
+        """Where the bus has left a person who asked for a pickup: its rear past the end of the bay they
+        wait at (the pickup monitor's rule), or past them where there is no bay."""
+        out = np.asarray(s, dtype=float).copy()
+        for a, b in self._bays:
+            at = (out >= a - 5.0) & (out <= b + 5.0)
+            out[at] = np.maximum(out[at], b)
+        return out
+
     @staticmethod
     def _boarded_now(task, w) -> set[str]:
         stop = scenario_truth(task, w).get("bus_stop", {})
