@@ -18,8 +18,6 @@ e.g. to record demonstrations or to rank drivers by return.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,82 +26,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward, infraction_counts
+from agents.rl.episode import DrivingEpisode, EpisodeConfig
+from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
-from unicve_sim.constants import CONTROL_TIMESTEP
-from unicve_sim.metrics.infractions import InfractionType
-from unicve_sim.road.signals import AMBER, RED
 
-_COLLISIONS = (InfractionType.COLLISION_VEHICLE, InfractionType.COLLISION_STATIC, InfractionType.COLLISION_PEDESTRIAN)
 #: observables whose values the tasks keep in [0, 1]
 _UNIT_RANGE = ("bev",)
-
-
-@dataclass(frozen=True)
-class EpisodeConfig:
-    """How a training episode ends on top of the leaderboard's rules (timeout, blocked, deviation).
-
-    ``stall_s``: truncate after this long below 0.1 m/s with no red or amber signal within
-    ``stall_signal_m`` ahead (a wait nobody asked for; the expert's longest legitimate wait on the route
-    is ~15 s); inf turns it off. ``max_steps``: truncate after this many steps (None: no limit).
-    """
-
-    end_on_collision: bool = True
-    stall_s: float = 40.0
-    stall_signal_m: float = 60.0
-    max_steps: int | None = None
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.end_on_collision, bool):
-            raise ValueError(f"EpisodeConfig.end_on_collision must be a bool, got {self.end_on_collision!r}")
-        for name in ("stall_s", "stall_signal_m"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0:
-                raise ValueError(f"EpisodeConfig.{name} must be > 0 (inf allowed), got {v!r}")
-        m = self.max_steps
-        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
-            raise ValueError(f"EpisodeConfig.max_steps must be None or an int >= 1, got {m!r}")
-
-
-class EpisodeEnd:
-    """Decides, after every step, whether the episode ends and how (terminated / truncated, reason)."""
-
-    def __init__(self, config: EpisodeConfig):
-        self.config = config
-
-    def reset(self, task) -> None:
-        self._steps = 0
-        self._stalled_s = 0.0
-        self._collisions = self._n_collisions(task)
-
-    @staticmethod
-    def _n_collisions(task) -> int:
-        counts = infraction_counts(task)
-        return sum(counts.get(t, 0) for t in _COLLISIONS)
-
-    def update(self, task) -> tuple[bool, bool, str]:
-        cfg = self.config
-        self._steps += 1
-        mon = task.monitor
-        if mon.done:
-            status = mon.status.value
-            return status in ("completed", "deviated"), status not in ("completed", "deviated"), status
-        n = self._n_collisions(task)
-        hit, self._collisions = n > self._collisions, n
-        if cfg.end_on_collision and hit:
-            mon.stop()
-            return True, False, "collision"
-        w = task.world
-        dist, state = task.next_stop_line(w)
-        held = state in (RED, AMBER) and dist <= cfg.stall_signal_m
-        self._stalled_s = self._stalled_s + CONTROL_TIMESTEP if (abs(w.ego_speed) < 0.1 and not held) else 0.0
-        if self._stalled_s >= cfg.stall_s:
-            mon.stop()
-            return False, True, "stalled"
-        if cfg.max_steps is not None and self._steps >= cfg.max_steps:
-            mon.stop()
-            return False, True, "max_steps"
-        return False, False, "running"
 
 
 def _obs_spec(dm_spec) -> Bounded | Unbounded:
@@ -118,7 +46,8 @@ def _obs_spec(dm_spec) -> Bounded | Unbounded:
 
 
 class UnicveEnv(EnvBase):
-    """A torchrl environment over ``tasks.load(task, seed, sensors=..., **task_options)``."""
+    """A torchrl environment over ``tasks.load(task, seed, sensors=..., **task_options)``: the arguments
+    are those of :class:`agents.rl.episode.DrivingEpisode`."""
 
     batch_locked = True
 
@@ -126,28 +55,38 @@ class UnicveEnv(EnvBase):
                  reward: RewardConfig | None = None, episode: EpisodeConfig | None = None,
                  task_options: dict[str, Any] | None = None, reward_fn: UnifiedReward | None = None,
                  device: str | torch.device = "cpu"):
-        import tasks
-
         super().__init__(device=device, batch_size=torch.Size([]))
-        if reward is not None and not isinstance(reward, RewardConfig):
-            raise ValueError(f"reward must be a RewardConfig, got {reward!r}")
-        if episode is not None and not isinstance(episode, EpisodeConfig):
-            raise ValueError(f"episode must be an EpisodeConfig, got {episode!r}")
+        self.episode = DrivingEpisode(task, seed=seed, sensors=sensors, reward=reward, episode=episode,
+                                      task_options=task_options, reward_fn=reward_fn)
         self.task_name = task
-        self.dm_env = tasks.load(task, seed=seed, sensors=sensors, **(task_options or {}))
-        self.reward_fn = reward_fn if reward_fn is not None else UnifiedReward(reward)
-        self.episode = EpisodeEnd(episode or EpisodeConfig())
         self._next_seed: int | None = int(seed)
-        self.episode_index = -1
-        self.last_timestep = None
-        self.last_record = None  # the EpisodeRecord of the last finished episode
-        self.last_end_reason = ""
         self._obs_keys = tuple(self.dm_env.observation_spec())
         self._make_specs()
 
     @property
+    def dm_env(self):
+        return self.episode.env
+
+    @property
     def task(self):
-        return self.dm_env.task
+        return self.episode.task
+
+    @property
+    def episode_index(self) -> int:
+        return self.episode.index
+
+    @property
+    def last_timestep(self):
+        return self.episode.timestep
+
+    @property
+    def last_record(self):
+        """The leaderboard record of the last finished episode (None while it runs)."""
+        return self.episode.record
+
+    @property
+    def last_end_reason(self) -> str:
+        return self.episode.end_reason
 
     def _make_specs(self) -> None:
         obs = {k: _obs_spec(s) for k, s in self.dm_env.observation_spec().items()}
@@ -165,13 +104,7 @@ class UnicveEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         seed, self._next_seed = self._next_seed, None
-        ts = self.dm_env.reset(seed=seed)
-        task = self.dm_env.task
-        self.reward_fn.reset(self.dm_env)
-        self.episode.reset(task)
-        self.episode_index += 1
-        self.last_timestep = ts
-        self._return = {t: 0.0 for t in TERM_NAMES}
+        ts = self.episode.reset(seed)
         out = self._observation(ts)
         out["reward_terms"] = {t: torch.zeros(1) for t in TERM_NAMES}
         false = torch.zeros(1, dtype=torch.bool)
@@ -180,27 +113,13 @@ class UnicveEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
-        ts = self.dm_env.step(action)
-        self.last_timestep = ts
-        terms = self.reward_fn.step(self.dm_env, action)
-        terminated, truncated, reason = self.episode.update(self.dm_env.task)
-        if ts.last() and not (terminated or truncated):  # the dm_env ended for a reason of its own
-            truncated, reason = True, "time_limit"
-        for t in TERM_NAMES:
-            self._return[t] += terms[t]
-        if terminated or truncated:
-            self.last_end_reason = reason
-            self.last_record = self.dm_env.task.episode_record(
-                {"task": self.task_name, "end_reason": reason, "episode": self.episode_index,
-                 "return": {**self._return, "reward": sum(self._return.values())}})
-            if not ts.last():
-                self.dm_env._reset_next_step = True  # the route was ended by the episode rules
-        out = self._observation(ts)
-        out["reward_terms"] = {t: torch.tensor([terms[t]], dtype=torch.float32) for t in TERM_NAMES}
-        out["reward"] = torch.tensor([terms["reward"]], dtype=torch.float32)
-        out["terminated"] = torch.tensor([terminated])
-        out["truncated"] = torch.tensor([truncated])
-        out["done"] = torch.tensor([terminated or truncated])
+        r = self.episode.step(action)
+        out = self._observation(r.timestep)
+        out["reward_terms"] = {t: torch.tensor([r.terms[t]], dtype=torch.float32) for t in TERM_NAMES}
+        out["reward"] = torch.tensor([r.terms["reward"]], dtype=torch.float32)
+        out["terminated"] = torch.tensor([r.terminated])
+        out["truncated"] = torch.tensor([r.truncated])
+        out["done"] = torch.tensor([r.terminated or r.truncated])
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _set_seed(self, seed: int | None) -> None:
@@ -212,7 +131,7 @@ class UnicveEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         try:
-            self.dm_env.close()
+            self.episode.close()
         finally:
             super().close(raise_if_closed=raise_if_closed)
 
@@ -241,4 +160,4 @@ def make_env(task: str = "bus_route", seed: int = 0, **kwargs: Any) -> UnicveEnv
     return UnicveEnv(task, seed=seed, **kwargs)
 
 
-__all__ = ["DriverPolicy", "EpisodeConfig", "EpisodeEnd", "UnicveEnv", "make_env"]
+__all__ = ["DriverPolicy", "EpisodeConfig", "UnicveEnv", "make_env"]

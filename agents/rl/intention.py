@@ -27,7 +27,7 @@ class IntentionEstimate:
     p_yield: np.ndarray
 
     @staticmethod
-    def empty() -> "IntentionEstimate":
+    def empty() -> IntentionEstimate:
         z = np.zeros(0)
         return IntentionEstimate((), z, z, z, z)
 
@@ -138,5 +138,11 @@ def make_intention(name: str, range_m: float = 8.0):
     raise ValueError(f"unknown intention source {name!r}; valid: {', '.join(INTENTION_SOURCES)}")
 
 
-__all__ = ["GroundTruthIntention", "INTENTION_SOURCES", "IntentionEstimate", "RecognisedIntention",
-           "make_intention", "scenario_truth"]
+__all__ = [
+    "INTENTION_SOURCES",
+    "GroundTruthIntention",
+    "IntentionEstimate",
+    "RecognisedIntention",
+    "make_intention",
+    "scenario_truth",
+]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
+
 import numpy as np
 
 from agents.rl.intention import scenario_truth
@@ -88,7 +89,7 @@ class RewardConfig:
         if not isinstance(self.reference, ReferenceConfig):
             raise ValueError(f"RewardConfig.reference must be a ReferenceConfig, got {self.reference!r}")
 
-    def without(self, *terms: str) -> "RewardConfig":
+    def without(self, *terms: str) -> RewardConfig:
         """The same weights with whole terms switched off (ablations: ``without("r_l")``)."""
         import dataclasses
 
@@ -264,4 +265,4 @@ def episode_return(terms: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(sum(t[k] for t in terms)) for k in keys}
 
 
-__all__ = ["PART_NAMES", "RewardConfig", "TERM_NAMES", "UnifiedReward", "episode_return", "infraction_counts"]
+__all__ = ["PART_NAMES", "TERM_NAMES", "RewardConfig", "UnifiedReward", "episode_return", "infraction_counts"]
