@@ -160,7 +160,10 @@ class DrivingEpisode:
         return StepResult(ts, terms, terminated, truncated, reason)
 
     def close(self) -> None:
-        self.env.close()
+        """Free the simulator (idempotent)."""
+        if self.env is not None:
+            self.env.close()
+            self.env = None
 
 
 __all__ = ["TERMINAL_STATUSES", "DrivingEpisode", "EpisodeConfig", "EpisodeEnd", "StepResult"]
