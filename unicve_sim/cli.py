@@ -287,6 +287,7 @@ DELEGATED = [
     ("bench", "bench.run_all", "run the benchmark suite and print its tables and targets"),
     ("recognise", "agents.recognition.cli", "pedestrian action recognition (HGNN-MSTF): train | eval"),
     ("data", "agents.data.cli", "recorded driving datasets: `data collect --task T --out DIR` | info"),
+    ("world-model", "agents.world_model.cli", "joint trajectory prediction world model (JTPWM): train | eval | plot"),
     ("skeletons", "unicve_sim.cli_skeletons", "skeleton datasets: `skeletons generate --out DIR --samples N`"),
 ]
 

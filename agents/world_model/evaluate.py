@@ -1,0 +1,139 @@
+"""Evaluation of JTPWM checkpoints against CV and CTRV on the same windows.
+
+The windows come from a dataset directory or from fresh episodes recorded here with the project's
+collector (``collect`` on the task from the given seed, clean expert), so any unseen seed can be used.
+Three settings are reported:
+
+* ``all``: every agent, the bus included, no plan input (the world model as a predictor);
+* ``others``: the other agents only, no plan input;
+* ``others_plan``: the other agents only, the bus's recorded future given as the plan input (what the
+  critic uses: how the others react to what the bus does).
+
+Several checkpoints (training seeds) are evaluated on the same windows; ``aggregate`` gives the mean
+and the population standard deviation over them.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from agents.data.store import Dataset
+from agents.world_model.baselines import BASELINES, as_mixture
+from agents.world_model.data import WindowConfig, gather_windows, window_starts
+from agents.world_model.metrics import MetricAccumulator
+from agents.world_model.train import load_checkpoint, window_groups
+
+SETTINGS = ("all", "others", "others_plan")
+
+
+def record_episodes(task: str, seed: int, episodes: int, max_steps: int | None = None, progress: bool = True) -> Dataset:
+    """Fresh clean-expert episodes from ``seed`` (in memory), as a Dataset."""
+    from agents.data.collect import CollectConfig, collect
+
+    td, mp, manifest = collect(CollectConfig(task=task, episodes=episodes, seed=seed, max_steps=max_steps,
+                                             reward=False), out=None, progress=progress)
+    td["dataset"] = torch.zeros(td.batch_size[0], dtype=torch.int64)
+    return Dataset(td, mp, (manifest,))
+
+
+def _mask_for(batch: dict, setting: str) -> torch.Tensor:
+    m = batch["fut_mask"].clone()
+    if setting != "all":
+        m[:, 0] = False
+    return m
+
+
+def evaluate(models: Sequence[tuple[str, torch.nn.Module, dict]], ds: Dataset, stride: int = 2,
+             window_config: WindowConfig | None = None, batch_size: int = 256) -> dict:
+    """Metrics of every model (per setting) and of the baselines, overall and per task."""
+    wcfg = window_config or WindowConfig(**models[0][2]["window_config"])
+    rows = window_starts(ds.transitions, stride)
+    if len(rows) == 0:
+        raise ValueError("no complete 4 s windows in the evaluation episodes (too short?)")
+    groups = window_groups(ds, rows)
+    acc = {(name, s): MetricAccumulator() for name, _, _ in models for s in SETTINGS}
+    scales = models[0][2]["baseline_scales"]
+    for b in BASELINES:
+        for s in ("all", "others"):
+            acc[(b, s)] = MetricAccumulator()
+    for i in range(0, len(rows), batch_size):
+        batch = gather_windows(ds.transitions, ds.map, rows[i:i + batch_size], wcfg)
+        g = groups[i:i + batch_size]
+        with torch.no_grad():
+            for name, model, _ in models:
+                for s in SETTINGS:
+                    loc, scale, logits = model(batch, s == "others_plan")
+                    acc[(name, s)].add(loc, scale, logits, batch["fut"], _mask_for(batch, s), g)
+            for b in BASELINES:
+                loc, scale, logits = as_mixture(b, batch, scales[b])
+                for s in ("all", "others"):
+                    acc[(b, s)].add(loc, scale, logits, batch["fut"], _mask_for(batch, s), g)
+    out: dict = {"windows": int(len(rows)), "stride": stride, "tasks": sorted(set(groups.tolist())),
+                 "models": {}, "baselines": {}}
+    for (name, s), a in acc.items():
+        target = out["baselines"] if name in BASELINES else out["models"]
+        target.setdefault(name, {})[s] = a.summary()
+        if name not in BASELINES:
+            target[name][s]["reliability"] = a.reliability()
+    if len(models) > 1:
+        out["aggregate"] = aggregate([out["models"][n] for n, _, _ in models])
+    return out
+
+
+def aggregate(per_model: list[dict]) -> dict:
+    """Mean and population std over models of every numeric metric (same nesting)."""
+    def rec(items):
+        first = items[0]
+        if isinstance(first, dict):
+            return {k: rec([it[k] for it in items]) for k in first if all(k in it for it in items)}
+        if isinstance(first, (int, float)) and not isinstance(first, bool):
+            v = np.asarray(items, float)
+            return {"mean": float(v.mean()), "std": float(v.std())}
+        return None
+    return {s: {g: rec([m[s][g] for m in per_model]) for g in per_model[0][s] if g != "reliability"}
+            for s in per_model[0]}
+
+
+def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batch: int = 64, repeats: int = 50,
+                   use_plan: bool = True) -> dict:
+    """Median wall time of ``model.predict`` on ``batch`` scenes on one thread (what the critic calls)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        rows = window_starts(ds.transitions, 1)
+        if len(rows) < batch:
+            rows = rows.repeat(batch // max(len(rows), 1) + 1)
+        b = gather_windows(ds.transitions, ds.map, rows[:batch], wcfg)
+        ts = []
+        with torch.inference_mode():
+            for _ in range(5):
+                model.predict(b, use_plan)
+            for _ in range(repeats):
+                t = time.perf_counter()
+                model.predict(b, use_plan)
+                ts.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(threads)
+    return {"batch": batch, "modes": int(model.config.modes), "agents": wcfg.agents, "map_tokens": wcfg.map_tokens,
+            "median_ms": 1000 * float(np.median(ts)), "p90_ms": 1000 * float(np.percentile(ts, 90)),
+            "parameters": int(sum(p.numel() for p in model.parameters()))}
+
+
+def evaluate_checkpoints(checkpoints: Sequence[str | os.PathLike], ds: Dataset, stride: int = 2) -> dict:
+    models = []
+    for c in checkpoints:
+        m, ck = load_checkpoint(c)
+        models.append((Path(c).stem, m, ck))
+    res = evaluate(models, ds, stride)
+    res["checkpoints"] = [str(c) for c in checkpoints]
+    res["parameters"] = int(models[0][2]["parameters"])
+    res["inference"] = inference_time(models[0][1], ds, WindowConfig(**models[0][2]["window_config"]))
+    res["data"] = [{"task": m["task"], "episode_seeds": m["episode_seeds"], "transitions": m["transitions"]}
+                   for m in ds.manifests]
+    return res

@@ -1,0 +1,129 @@
+"""JTPWM: windows, baselines, a tiny model's loss falls, checkpoints, and eval writes every metric."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from agents.data.collect import CollectConfig, collect
+from agents.world_model.baselines import ctrv_rollout
+from agents.world_model.data import HORIZON, WindowConfig, gather_windows, split_by_seed, window_starts
+from agents.world_model.metrics import KS
+from agents.world_model.model import JTPWM, ModelConfig, cv_rollout, loss_fn, scene_nll
+from agents.world_model.train import TrainConfig, load_checkpoint, train
+
+TINY = ModelConfig(d_model=16, layers=1, heads=2, modes=3)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("wm")
+    # seeds 3 and 4: 4 is the validation episode (seed % 5 == 4)
+    collect(CollectConfig("car_following", episodes=2, seed=3, max_steps=70, reward=False, action_noise=0.05),
+            root / "cf", progress=False)
+    return root
+
+
+def test_windows_are_consecutive_and_in_the_bus_frame(data_dir):
+    from agents.data.store import load_dataset
+
+    ds = load_dataset(data_dir / "cf")
+    rows = window_starts(ds.transitions)
+    assert len(rows) == 2 * (70 - 9 - 30)  # 10 history + 30 future rows inside each 70-step episode
+    tr, va = split_by_seed(ds.transitions, rows)
+    assert set(ds.transitions["episode_seed"][va].tolist()) == {4} and set(ds.transitions["episode_seed"][tr].tolist()) == {3}
+    b = gather_windows(ds.transitions, ds.map, rows[:4], WindowConfig(agents=4, map_tokens=8))
+    assert torch.allclose(b["hist"][:, 0, -1, :2], torch.zeros(4, 2), atol=1e-4)  # the bus at the origin at t
+    assert torch.allclose(b["hist"][:, 0, -1, 2], torch.ones(4), atol=1e-5)  # heading along +x
+    assert bool(b["valid"][:, 0].all()) and b["fut"].shape == (4, 4, HORIZON, 2)
+    # the bus's future is the rows after t: its first point is ahead of it when it drives forward
+    assert bool((b["plan"][:, -1, 0] > b["plan"][:, 0, 0]).all())
+
+
+def test_cv_and_ctrv_agree_without_turning():
+    hist = torch.zeros(1, 1, 10, 7)
+    hist[..., 2] = 1.0
+    hist[..., 4] = 5.0  # 5 m/s along x
+    cv = cv_rollout(hist)
+    ctrv = ctrv_rollout(hist, torch.zeros(1, 1))
+    assert torch.allclose(cv, ctrv, atol=1e-5) and math.isclose(float(cv[0, 0, -1, 0]), 15.0, rel_tol=1e-5)
+    turn = ctrv_rollout(hist, torch.full((1, 1), 0.5))
+    assert float(turn[0, 0, -1, 1]) > 1.0  # turning left (counter-clockwise) moves +y
+
+
+def test_nll_prefers_the_right_mode():
+    fut = torch.zeros(1, 1, HORIZON, 2)
+    mask = torch.ones(1, 1, HORIZON, dtype=torch.bool)
+    loc = torch.stack([torch.zeros(1, HORIZON, 2), torch.ones(1, HORIZON, 2)])[None]  # mode 0 right
+    scale = torch.full_like(loc, 0.5)
+    good, _ = scene_nll(loc, scale, torch.tensor([[2.0, -2.0]]), fut, mask)
+    bad, _ = scene_nll(loc, scale, torch.tensor([[-2.0, 2.0]]), fut, mask)
+    assert float(good) < float(bad)
+
+
+def test_tiny_model_loss_falls_and_eval_writes_every_metric(data_dir, tmp_path):
+    from agents.world_model.cli import main
+
+    ck = tmp_path / "tiny.pt"
+    res = train([data_dir / "cf"], ck, TINY, TrainConfig(steps=60, batch_size=16, lr=3e-3, eval_interval=20,
+                                                         val_windows=64, windows=WindowConfig(agents=4, map_tokens=8)),
+                progress=False)
+    h = res["history"]
+    assert h[-1]["train_nll"] < h[0]["train_nll"] and h[-1]["val_nll"] < h[0]["val_nll"]
+    model, meta = load_checkpoint(ck)  # weights_only=True inside
+    assert meta["model_config"]["d_model"] == 16 and set(meta["baseline_scales"]) == {"cv", "ctrv"}
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(ck), "--data", str(data_dir / "cf"), "--json", str(out),
+                 "--plot", str(tmp_path / "rel.png"), "--stride", "3"]) == 0
+    r = json.loads(out.read_text())
+    names = [f"{kind}_{m}_{k}" for kind in ("marginal", "joint") for m in ("minADE", "minFDE", "miss_rate") for k in KS]
+    for who in (r["models"]["tiny"]["all"], r["models"]["tiny"]["others_plan"], r["baselines"]["cv"]["all"],
+                r["baselines"]["ctrv"]["others"]):
+        for name in names + ["nll"]:
+            assert np.isfinite(who["all"][name]), name
+        assert "car_following" in who
+    assert r["models"]["tiny"]["all"]["reliability"]["bins"] and (tmp_path / "rel.png").stat().st_size > 1000
+    assert r["inference"]["batch"] == 64 and r["inference"]["median_ms"] > 0
+
+
+def test_eval_records_fresh_episodes(data_dir, tmp_path):
+    from agents.world_model.cli import main
+
+    ck = tmp_path / "t.pt"
+    train([data_dir / "cf"], ck, TINY, TrainConfig(steps=2, batch_size=4, eval_interval=1, val_windows=8,
+                                                   windows=WindowConfig(agents=4, map_tokens=8)), progress=False)
+    out = tmp_path / "fresh.json"
+    assert main(["eval", "--checkpoint", str(ck), "--task", "car_following", "--seed", "12345", "--episodes", "1",
+                 "--max-steps", "45", "--json", str(out), "--no-progress"]) == 0
+    r = json.loads(out.read_text())
+    assert r["data"][0]["episode_seeds"] == [12345] and r["windows"] > 0
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="heads"):
+        ModelConfig(d_model=30, heads=4)
+    with pytest.raises(ValueError, match="agents"):
+        WindowConfig(agents=1)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_checkpoint("/nonexistent/x.pt")
+
+
+def test_plan_changes_the_prediction_of_others(data_dir):
+    from agents.data.store import load_dataset
+
+    ds = load_dataset(data_dir / "cf")
+    b = gather_windows(ds.transitions, ds.map, window_starts(ds.transitions)[:4], WindowConfig(agents=4, map_tokens=8))
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        m = JTPWM(TINY)
+    for p in m.loc_head.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    a, _ = m.predict(b, False)
+    c, _ = m.predict(b, True)
+    assert not torch.allclose(a[:, :, 1:], c[:, :, 1:])
+    assert torch.isfinite(loss_fn(m, b, torch.tensor([True, False, True, False])))
