@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             full_ms = 1e3 * t.median
     detail: dict[str, Any] = {}
     if not a.quick:
-        from unicve_sim.render.meshcat_view import EpisodeView, ViewConfig
+        from unicve_sim.render.scene import EpisodeView, ViewConfig
         from unicve_sim.render.mosaic import MosaicRenderer
 
         mosaic = MosaicRenderer(env, driver=driver)

@@ -1,8 +1,13 @@
-"""The meshcat view: scene geometry from MuJoCo, the HTML replay in headless Chromium, the local server."""
+"""The meshcat view: scene geometry from MuJoCo, the HTML replay in headless Chromium, the local server.
+
+The browser check needs Debian's ``chromium``: without it the check is skipped (the reason shows in
+pytest's summary), except where ``CI=true``, where it fails (``.ci/run`` installs Chromium first).
+"""
 
 from __future__ import annotations
 
 import base64
+import os
 import re
 import shutil
 import subprocess
@@ -12,19 +17,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from unicve_sim.render.meshcat_view import (
-    ROOT,
-    LocalMeshcatServer,
-    SceneModel,
-    ViewConfig,
-    _skeleton_sites,
-    setup_commands,
-    update_commands,
-)
+from unicve_sim.render.meshcat_view import LocalMeshcatServer
 from unicve_sim.render.replay import ReplayRecorder, SceneTreeWindow, record_replay
+from unicve_sim.render.scene import ROOT, SceneModel, ViewConfig, _skeleton_sites, setup_commands, update_commands
 from unicve_sim.skeleton import JOINT_NAMES
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_NEEDED = "headless Chromium is needed for the browser check of the HTML replay: apt-get install -y chromium"
 CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--disable-gpu", "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--no-first-run"]
@@ -39,12 +38,31 @@ def env():
     e.close()
 
 
+def require_chromium() -> None:
+    """Skip without Chromium, unless CI=true: there the browser check is mandatory."""
+    if Path(CHROMIUM).exists():
+        return
+    if os.environ.get("CI", "").strip().lower() == "true":
+        pytest.fail(f"{CHROMIUM_NEEDED} (CI=true: this check may not be skipped)")
+    pytest.skip(f"{CHROMIUM_NEEDED} (skipped here; mandatory where CI=true, which .ci/run sets)")
+
+
+@pytest.fixture(scope="module")
+def replay_page(env, tmp_path_factory):
+    """A 20-step HTML replay of free_drive, with LiDAR snapshots at frames 0, 10 and 20."""
+    from agents.drivers import make_driver
+
+    folder = tmp_path_factory.mktemp("replay")
+    page = folder / "replay.html"
+    out = record_replay(env, make_driver("pure_pursuit"), page, max_steps=20, lidar_every=10)
+    return page, out
+
+
 def screenshot(page: Path, out: Path, tmp: Path, budget_ms: int = 5000) -> np.ndarray:
     """Load ``page`` in headless Chromium and return its 800 x 600 screenshot as an RGB array."""
     from PIL import Image
 
-    if not Path(CHROMIUM).exists():
-        raise RuntimeError("headless Chromium is needed: apt-get install -y chromium (CI installs it)")
+    require_chromium()
     # headless Chromium now and then never settles its virtual time budget (WebGL on SwiftShader) and
     # hangs: a fresh profile and a second try, rather than one long wait
     for attempt in range(3):
@@ -139,13 +157,10 @@ def test_driver_paths_and_skeleton_sites():
         scene.update((model, data), planner)
 
 
-def test_html_replay_is_written_and_chromium_shows_the_scene(env, tmp_path):
-    from agents.drivers import make_driver
-
-    page = tmp_path / "replay.html"
-    out = record_replay(env, make_driver("pure_pursuit"), page, max_steps=20, lidar_every=10)
+def test_html_replay_is_written_with_the_scene_and_its_animation(replay_page):
+    page, out = replay_page
     assert page.exists() and out["frames"] == 21
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["replay.html"]  # written atomically, no leftovers
+    assert sorted(p.name for p in page.parent.iterdir()) == ["replay.html"]  # written atomically, no leftovers
     html = page.read_text(encoding="utf-8")
     cmds = page_commands(html)
     kinds = [c["type"] for c in cmds]
@@ -161,6 +176,10 @@ def test_html_replay_is_written_and_chromium_shows_the_scene(env, tmp_path):
     ys = [k["value"][1] for k in position["keys"]]
     assert ys[-1] > ys[0] + 1.0  # the bus drives north along the south avenue
 
+
+def test_chromium_shows_the_replayed_scene(env, replay_page, tmp_path):
+    require_chromium()
+    page, _ = replay_page
     img = screenshot(page, tmp_path / "replay.png", tmp_path)
     assert img.shape == (600, 800, 3)
     assert shows_the_town(img), scene_fractions(img)
@@ -216,13 +235,39 @@ def _listening_addresses() -> dict[int, set[str]]:
     return out
 
 
-def test_view_command_writes_a_replay_without_a_server(tmp_path):
+def test_view_html_writes_the_page_and_exits_without_a_server(tmp_path, monkeypatch, capsys):
+    import unicve_sim.render.meshcat_view as view
     from unicve_sim.cli import main
 
+    def no_server(*a, **k):
+        raise AssertionError("`view --html PATH` started the live server")
+
+    monkeypatch.setattr(view, "LocalMeshcatServer", no_server)
     page = tmp_path / "view.html"
-    assert main(["view", "free_drive", "--no-live", "--html", str(page), "--max-steps", "3", "--no-lidar"]) == 0
+    assert main(["view", "free_drive", "--html", str(page), "--max-steps", "3", "--no-lidar"]) == 0
     assert page.stat().st_size > 100_000
+    out = capsys.readouterr()
+    assert f"wrote {page}" in out.out and "until Ctrl-C" not in out.out
+    assert "route|" in out.err  # the progress bar of the episode
+    old = tmp_path / "old.html"  # the old spelling still works
+    assert main(["view", "free_drive", "--no-live", "--html", str(old), "--max-steps", "1", "--no-lidar",
+                 "--no-progress"]) == 0
+    assert old.exists()
     assert main(["view", "free_drive", "--no-live"]) == 2  # nothing to show: a clear error, not a hang
+    assert main(["view", "free_drive", "--live", "--no-live", "--html", str(old)]) == 2
+    assert "contradict" in capsys.readouterr().err
+
+
+def test_view_serves_live_only_when_asked_or_without_a_page():
+    from unicve_sim.cli import build_parser
+    from unicve_sim.render.meshcat_view import live_wanted
+
+    def wanted(*argv):
+        return live_wanted(build_parser().parse_args(["view", "free_drive", *argv]))
+
+    assert wanted() is True
+    assert wanted("--html", "x.html") is False
+    assert wanted("--html", "x.html", "--live") is True
 
 
 def test_replay_recorder_rejects_bad_settings():

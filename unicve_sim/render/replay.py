@@ -16,12 +16,13 @@ from typing import Any
 import numpy as np
 
 from unicve_sim.io import atomic_write_text
-from unicve_sim.render.meshcat_view import (
+from unicve_sim.render.scene import (
     ROOT,
     FrameUpdate,
     SceneModel,
-    _path,
     import_meshcat,
+    meshcat_path,
+    run_view,
     setup_commands,
 )
 
@@ -137,7 +138,7 @@ class ReplayRecorder:
     def _clip(self, path: str, frame: int):
         from meshcat.animation import AnimationFrameVisualizer
 
-        return AnimationFrameVisualizer(self.animation, _path(path), frame)
+        return AnimationFrameVisualizer(self.animation, meshcat_path(path), frame)
 
     def add(self, up: FrameUpdate) -> None:
         from meshcat.commands import SetObject, SetTransform
@@ -157,11 +158,11 @@ class ReplayRecorder:
                 if obj is None:
                     continue
                 rel = path[len(f"/{ROOT}/"):] if path.startswith(f"/{ROOT}/") else path.strip("/")
-                self.window.send(SetObject(self._thin(obj), path=_path(f"{node}/{rel}")))
+                self.window.send(SetObject(self._thin(obj), path=meshcat_path(f"{node}/{rel}")))
                 parent = path.rsplit("/", 1)[0]
                 if parent in up.transforms:
                     prel = parent[len(f"/{ROOT}/"):]
-                    self.window.send(SetTransform(up.transforms[parent], _path(f"{node}/{prel}")))
+                    self.window.send(SetTransform(up.transforms[parent], meshcat_path(f"{node}/{prel}")))
             self._snapshots.append((k, node))
         self.frames += 1
 
@@ -189,7 +190,7 @@ class ReplayRecorder:
             raise RuntimeError("no frames recorded: call add() at least once before writing the replay")
         # Each snapshot is shown from its frame until the next snapshot's.
         for i, (k, node) in enumerate(self._snapshots):
-            self.window.send(SetProperty("visible", i == 0, _path(node)))
+            self.window.send(SetProperty("visible", i == 0, meshcat_path(node)))
             clip = self._clip(node, 0)
             clip.set_property("visible", "boolean", k == 0)
             if k > 0:
@@ -208,8 +209,6 @@ class ReplayRecorder:
 def record_replay(env, driver, path: str | Path, *, max_steps: int | None = None, config: Any = None,
                   fps: int = 10, lidar_every: int = 10, lidar_seed: int = 0) -> dict[str, Any]:
     """Drive one episode and write its HTML replay to ``path``; returns the run's summary and costs."""
-    from unicve_sim.render.meshcat_view import run_view
-
     rec = ReplayRecorder(fps=fps, lidar_every=lidar_every)
     out = run_view(env, driver, replay=rec, config=config, max_steps=max_steps, lidar_seed=lidar_seed)
     out["path"] = rec.write(path)
