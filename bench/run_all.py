@@ -27,6 +27,7 @@ SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "pedestrians": ("bench.bench_pedestrians", [], ["--seconds", "8", "--repeats", "1"]),
     "bev": ("bench.bench_bev", [], ["--quick"]),
     "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
+    "rl": ("bench.bench_rl", [], ["--quick"]),
 }
 
 
@@ -87,17 +88,25 @@ def markdown_report(out: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="unicve-sim bench", description=__doc__)
+    p.add_argument("--json", metavar="PATH", help="write the combined results here (default: print only)")
+    p.add_argument("--only", nargs="*", choices=sorted(SECTIONS), metavar="SECTION",
+                   help=f"run only these sections: {', '.join(sorted(SECTIONS))} (default: all)")
+    p.add_argument("--quick", action="store_true",
+                   help="a seconds-long smoke run of each section (default: the full run)")
+    p.add_argument("--cpu", type=int, default=0,
+                   help="pin the run to this core, as the targets are per core (default: %(default)s)")
+    p.add_argument("--no-pin", action="store_true", help="do not pin the run to one core (default: pinned)")
+    p.add_argument("--markdown", metavar="PATH",
+                   help="also write the tables as markdown here, e.g. docs/bench/results.md (default: none)")
+    return p
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from unicve_sim.io import atomic_write_json
 
-    p = argparse.ArgumentParser(prog="unicve-sim bench", description=__doc__)
-    p.add_argument("--json", help="write the combined results here")
-    p.add_argument("--only", nargs="*", choices=sorted(SECTIONS), help="run only these sections")
-    p.add_argument("--quick", action="store_true", help="a seconds-long smoke run of each section")
-    p.add_argument("--cpu", type=int, default=0, help="pin the run to this core (the targets are per core)")
-    p.add_argument("--no-pin", action="store_true")
-    p.add_argument("--markdown", help="also write the tables as markdown here (e.g. docs/bench/results.md)")
-    a = p.parse_args(argv)
+    a = build_parser().parse_args(argv)
     if not a.no_pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {a.cpu})
     out = {"machine": machine_info(), "quick": a.quick, "pinned_cpu": None if a.no_pin else a.cpu,

@@ -74,6 +74,56 @@ def _share(img: np.ndarray, test) -> float:
     return float(np.mean(test(img.astype(np.int32))))
 
 
+def test_background_rendering_writes_the_same_frames_as_rendering_in_line(tmp_path):
+    """The recorder that renders on its own threads (a private copy of the physics, cameras and LiDAR
+    side by side, the encoder fed from there) writes the very frames of the in-line recorder."""
+    import tasks
+    from agents.drivers import make_driver
+    from unicve_sim.actions import validate_action
+    from unicve_sim.render.mosaic import MosaicRecorder
+
+    env = tasks.load("car_following", seed=2)
+    frames, busy = {}, {}
+    try:
+        for background in (False, True):
+            driver = make_driver("expert")
+            ts = env.reset(seed=2)
+            driver.reset(env)
+            path = tmp_path / f"bg_{background}.mp4"
+            rec = MosaicRecorder(path, MosaicConfig(seed=4), env, driver, background=background)
+            assert rec.renderer.sensors.mirror is background  # in the background: its own copy
+            rec.capture()
+            for _ in range(4):
+                ts = env.step(validate_action(driver.act(ts)))
+                rec.capture()
+            assert rec.close() == path
+            frames[background], busy[background] = read_frames(path), rec.busy_s
+    finally:
+        env.close()
+    assert len(frames[True]) == len(frames[False]) == 5
+    assert all(np.array_equal(a, b) for a, b in zip(frames[True], frames[False]))
+    assert all(busy[True][k] > 0 for k in ("cameras", "lidar", "compose", "encode"))
+
+
+def test_background_render_errors_reach_the_caller_and_leave_no_file(env, tmp_path):
+    from unicve_sim.render.mosaic import MosaicRecorder
+
+    env.reset()
+    path = tmp_path / "broken.mp4"
+    rec = MosaicRecorder(path, MosaicConfig(), env)
+
+    def broken(*a, **k):
+        raise RuntimeError("camera failure")
+
+    rec.renderer.render_cameras = broken
+    rec.capture()
+    with pytest.raises(RuntimeError, match="camera failure"):
+        rec.capture()  # the first frame's error surfaces at the next capture (or at close)
+        rec.close()
+    rec.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_tasks_mount_the_rig_so_the_mosaic_renders_directly():
     """Every task mounts the seven cameras, so the mosaic renders the task's own model (no copy)."""
     import tasks

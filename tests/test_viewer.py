@@ -19,7 +19,14 @@ import pytest
 
 from unicve_sim.render.meshcat_view import LocalMeshcatServer
 from unicve_sim.render.replay import ReplayRecorder, SceneTreeWindow, record_replay
-from unicve_sim.render.scene import ROOT, SceneModel, ViewConfig, _skeleton_sites, setup_commands, update_commands
+from unicve_sim.render.scene import (
+    ROOT,
+    SceneModel,
+    ViewConfig,
+    _skeleton_sites,
+    setup_commands,
+    update_commands,
+)
 from unicve_sim.skeleton import JOINT_NAMES
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

@@ -38,28 +38,49 @@ def cmd_list(args) -> int:
 
 
 # -- run --------------------------------------------------------------------------------------------------
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """The seed of each episode of ``run --seed S --episodes N``: S, S+1, ..., S+N-1.
+
+    ``run TASK --seed <episode's seed> --episodes 1`` then replays that episode alone.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes!r}")
+    if seed + episodes > 2 ** 32:
+        raise ValueError(f"episode seeds {seed}..{seed + episodes - 1} pass 2**32 - 1, the largest seed")
+    return [seed + k for k in range(episodes)]
+
+
 def run_many(task: str, driver: str, seed: int, episodes: int, video: str | None = None, layout: str = "chase",
              progress: bool = True, options: dict | None = None, max_steps: int | None = None):
+    """``episodes`` episodes of ``driver`` on ``task``, episode k seeded ``seed + k`` (one compiled
+    environment, reseeded at every reset); the first one filmed to ``video``. Returns (runs, summary)."""
     import tasks
-    from tqdm import tqdm
 
     from agents.drivers import make_driver
     from unicve_sim.metrics import summarize
+    from unicve_sim.progress import EpisodeProgress
     from unicve_sim.runner import run_episode
 
+    seeds = episode_seeds(seed, episodes)
+    drv = make_driver(driver)  # an unknown driver fails before the town is compiled
+    vconfig = _video_config(layout, seed)
     env = tasks.load(task, seed=seed, **(options or {}))
-    drv = make_driver(driver)
     runs = []
-    bar = tqdm(range(episodes), desc=f"{task}/{driver}", disable=not progress, unit="ep")
-    for k in bar:
-        vpath = None
-        if video is not None and k == 0:
-            vpath = video
-        run = run_episode(env, drv, video=vpath, meta={"seed": seed, "episode": k, "driver": driver},
-                          video_config=_video_config(layout, seed), max_steps=max_steps)
-        runs.append(run)
+    for k, s in enumerate(seeds):
+        vpath = video if video is not None and k == 0 else None
+        of = f" episode {k + 1}/{episodes}" if episodes > 1 else ""
+        bar = EpisodeProgress(f"{task}/{driver}{of} seed {s}", disable=not progress)
+        try:
+            run = run_episode(env, drv, video=vpath, meta={"seed": s, "episode": k, "driver": driver},
+                              video_config=vconfig, max_steps=max_steps, seed=s, progress=bar)
+        except BaseException:
+            bar.close()
+            raise
         r = run.record.result
-        bar.set_postfix(DS=f"{r.driving_score:.1f}", RC=f"{r.route_completion:.1f}")
+        bar.close(status=r.status.value, DS=f"{r.driving_score:.1f}")  # the line stays, with the score
+        runs.append(run)
     summary = summarize([r.record.result for r in runs])
     return runs, summary
 
@@ -79,11 +100,15 @@ def _video_config(layout: str, seed: int = 0):
     raise ValueError(f"unknown video layout {layout!r}; valid: {', '.join(VIDEO_LAYOUTS)}")
 
 
+EPISODE_COLS = ["episode", "seed", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]
+
+
 def _episode_rows(runs) -> list[dict]:
     rows = []
     for i, run in enumerate(runs):
         r = run.record.result
-        rows.append({"episode": i, "status": r.status.value, "RC": _fmt(r.route_completion, 1),
+        rows.append({"episode": i, "seed": run.record.meta.get("seed", ""), "status": r.status.value,
+                     "RC": _fmt(r.route_completion, 1),
                      "penalty": _fmt(r.infraction_penalty, 3), "DS": _fmt(r.driving_score, 1),
                      "inf/km": _fmt(r.infractions_per_km, 2), "sim_s": _fmt(r.duration_s, 1),
                      "wall_s": _fmt(run.wall_s, 1)})
@@ -93,13 +118,15 @@ def _episode_rows(runs) -> list[dict]:
 def cmd_run(args) -> int:
     from unicve_sim.io import atomic_write_json
 
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     runs, summary = run_many(args.task, args.driver, args.seed, args.episodes, args.video, args.layout,
-                             progress=not args.no_progress)
+                             progress=not args.no_progress, max_steps=args.max_steps)
     rows = _episode_rows(runs)
     rows.append({"episode": "mean", "RC": _fmt(summary["route_completion"], 1),
                  "penalty": _fmt(summary["infraction_penalty"], 3), "DS": _fmt(summary["driving_score"], 1),
                  "inf/km": _fmt(summary["infractions_per_km"], 2)})
-    print(_table(rows, ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    print(_table(rows, EPISODE_COLS))
     per_scenario = mean_scenarios(runs)
     if per_scenario:
         print(f"\nper scenario (mean over {len(runs)} episodes)")
@@ -107,6 +134,8 @@ def cmd_run(args) -> int:
         summary["scenarios"] = per_scenario
     if args.json:
         atomic_write_json(args.json, {"task": args.task, "driver": args.driver, "seed": args.seed,
+                                      "seeds": [r.record.meta["seed"] for r in runs],
+                                      "seeding": "episode k is seeded seed + k", "max_steps": args.max_steps,
                                       "episodes": [r.record.to_dict() for r in runs], "summary": summary})
         print(f"wrote {args.json}")
     if args.video:
@@ -118,24 +147,48 @@ def cmd_run(args) -> int:
 def cmd_demo(args) -> int:
     from unicve_sim.io import atomic_write_json
 
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     video = out / "demo.mp4"
     t0 = time.perf_counter()
     runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), layout=args.layout, progress=True,
                              max_steps=args.max_steps)
-    wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
     run = runs[0]
     r = run.record.result
-    print(_table(_episode_rows(runs), ["episode", "status", "RC", "penalty", "DS", "inf/km", "sim_s", "wall_s"]))
+    print(_table(_episode_rows(runs), EPISODE_COLS))
     scen = run.record.meta.get("scenarios")
     if scen:
         print(_table(scenario_rows(scen), SCENARIO_COLS))
+    _save_poster(video, out / "demo_frame.png", run.video_frames, _video_config(args.layout).fps)
+    wall = time.perf_counter() - t0
+    split = {"setup": t1 - t0 - run.wall_s, "episode": run.wall_s, "poster": time.perf_counter() - t1,
+             **run.timings}
     print(f"route completion {r.route_completion:.1f}% in {r.duration_s:.1f} s simulated, {wall:.1f} s wall")
-    atomic_write_json(out / "demo_metrics.json", {**run.record.to_dict(), "wall_s": wall})
-    _save_poster(video, out / "demo_frame.png")
+    print(wall_split(wall, split))
+    atomic_write_json(out / "demo_metrics.json", {**run.record.to_dict(), "wall_s": wall, "wall_split_s": split})
     print(f"wrote {video}, {out / 'demo_metrics.json'} and {out / 'demo_frame.png'}")
     return 0
+
+
+def wall_split(wall: float, t: dict[str, float]) -> str:
+    """Where a demo's wall time went, in words: the stages of the episode overlap, so say how."""
+    lines = [(f"wall {wall:.1f} s: setup {t['setup']:.1f} s (compiling the town), episode {t['episode']:.1f} s, "
+              f"poster {t['poster']:.1f} s")]
+    if "render" in t:
+        where = ("on two render threads of their own, overlapping the simulation" if "capture" in t
+                 else "inside the environment's steps")
+        lines.append(f"  in the episode: simulate {t['simulate']:.1f} s; render {t['render']:.1f} s and "
+                     f"encode {t['encode']:.1f} s ({where}); ffmpeg {t.get('encoder_cpu', 0.0):.1f} s CPU "
+                     f"(its own process, alongside)")
+        if "capture" in t:
+            lines.append(f"  the simulation's thread spent {t['capture']:.1f} s handing frames over and waiting "
+                         f"for the renderer")
+    else:
+        lines.append(f"  in the episode: simulate {t['simulate']:.1f} s")
+    return "\n".join(lines)
 
 
 SCENARIO_COLS = ["scenario", "RC", "penalty", "DS", "ext DS", "infractions"]
@@ -169,13 +222,21 @@ def mean_scenarios(runs) -> dict:
     return out
 
 
-def _save_poster(video: Path, png: Path) -> None:
+def _save_poster(video: Path, png: Path, frames: int, fps: float) -> None:
+    """Frame ``frames // 3`` of the video as a PNG: ffmpeg seeks to it (no decoding of the whole file)."""
     import imageio.v2 as imageio
+    import imageio_ffmpeg
+    import numpy as np
 
-    reader = imageio.get_reader(video)
-    n = reader.count_frames()
-    frame = reader.get_data(max(0, n // 3))
-    reader.close()
+    k = max(0, frames // 3)
+    # frame k is at k / fps; seeking a quarter frame before it makes it the first frame decoded
+    gen = imageio_ffmpeg.read_frames(str(video), input_params=["-ss", f"{max(0.0, (k - 0.25) / fps):.4f}"])
+    try:
+        meta = next(gen)
+        w, h = meta["size"]
+        frame = np.frombuffer(next(gen), np.uint8).reshape(h, w, 3)
+    finally:
+        gen.close()
     imageio.imwrite(png, frame)
 
 
@@ -195,10 +256,16 @@ def cmd_vehicle_report(args) -> int:
 
 
 # -- view -------------------------------------------------------------------------------------------------
-def _view_arguments(s) -> None:
+def _view_arguments(s, drivers: str = "") -> None:
     from unicve_sim.render.meshcat_view import add_view_arguments
 
-    add_view_arguments(s)
+    add_view_arguments(s, drivers)
+
+
+def _driver_names() -> list[str]:
+    from agents.drivers.base import driver_names
+
+    return driver_names()
 
 
 def cmd_view(args) -> int:
@@ -208,8 +275,6 @@ def cmd_view(args) -> int:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.html_lidar_every < 0:
         raise ValueError(f"--html-lidar-every must be >= 0, got {args.html_lidar_every}")
-    if args.no_live and not args.html:
-        raise ValueError("--no-live needs --html (there would be nothing to show)")
     return main_view(args)
 
 
@@ -239,40 +304,59 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("list", help="list tasks with one-line descriptions")
     s.set_defaults(func=cmd_list)
 
-    s = sub.add_parser("run", help="run a driver on a task and print its metrics")
-    s.add_argument("task")
-    s.add_argument("--driver", default="pure_pursuit")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--episodes", type=int, default=1)
-    s.add_argument("--json", help="write per-episode metrics and the summary here")
-    s.add_argument("--video", help="write an mp4 of the first episode here")
+    drivers = ", ".join(_driver_names())
+    layouts = "chase (one chase camera) or mosaic (seven cameras, BEV with LiDAR, HUD)"
+
+    s = sub.add_parser("run", help="run a driver on a task and print its metrics",
+                       description="Run a driver on a task for one or more episodes and print their metrics. "
+                                   "Episode k is seeded SEED + k: `--seed <its seed> --episodes 1` replays it "
+                                   "alone.")
+    s.add_argument("task", help="the task to drive (`unicve-sim list` names them)")
+    s.add_argument("--driver", default="pure_pursuit", help=f"who drives: {drivers} (default: %(default)s)")
+    s.add_argument("--seed", type=int, default=0,
+                   help="seed of the first episode; episode k is seeded SEED + k (default: %(default)s)")
+    s.add_argument("--episodes", type=int, default=1, help="how many episodes (default: %(default)s)")
+    s.add_argument("--max-steps", type=int, default=None,
+                   help="stop each episode after this many 0.1 s control steps (default: when it ends)")
+    s.add_argument("--json", metavar="PATH",
+                   help="write per-episode metrics, their seeds and the summary here (default: none)")
+    s.add_argument("--video", metavar="PATH", help="write an mp4 of the first episode here (default: none)")
     s.add_argument("--layout", default="chase", choices=VIDEO_LAYOUTS,
-                   help="video layout: chase (one chase camera) or mosaic (seven cameras, BEV with LiDAR, HUD)")
-    s.add_argument("--no-progress", action="store_true")
+                   help=f"video layout: {layouts} (default: %(default)s)")
+    s.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (default: each episode's route completion, speed and ETA on stderr)")
     s.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("demo", help="render the main demo video and print its metrics")
-    s.add_argument("--out", default="out/demo")
-    s.add_argument("--task", default="bus_route")
-    s.add_argument("--driver", default="expert")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--max-steps", type=int, default=None, help="stop early (for a quick look)")
-    s.add_argument("--layout", default="mosaic", choices=VIDEO_LAYOUTS)
+    s = sub.add_parser("demo", help="render the main demo video and print its metrics",
+                       description="Drive one episode, film it and print its metrics and where the wall time "
+                                   "went; writes OUT/demo.mp4, OUT/demo_metrics.json and OUT/demo_frame.png.")
+    s.add_argument("--out", default="out/demo", metavar="DIR", help="output directory (default: %(default)s)")
+    s.add_argument("--task", default="bus_route", help="the task (default: %(default)s)")
+    s.add_argument("--driver", default="expert", help=f"who drives: {drivers} (default: %(default)s)")
+    s.add_argument("--seed", type=int, default=0, help="the episode's seed (default: %(default)s)")
+    s.add_argument("--max-steps", type=int, default=None,
+                   help="stop after this many 0.1 s control steps, for a quick look (default: the whole episode)")
+    s.add_argument("--layout", default="mosaic", choices=VIDEO_LAYOUTS,
+                   help=f"video layout: {layouts} (default: %(default)s)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("vehicle-report", help="measure the minibus: acceleration, braking, turning, roll")
-    s.add_argument("--json")
+    s.add_argument("--json", metavar="PATH", help="also write the measurements here (default: print only)")
     s.set_defaults(func=cmd_vehicle_report)
 
-    s = sub.add_parser("view", help="live meshcat view of an episode (127.0.0.1) and/or an HTML replay")
-    _view_arguments(s)
+    s = sub.add_parser("view", help="live meshcat view of an episode (127.0.0.1) and/or an HTML replay",
+                       description="Drive one episode in the live meshcat view, or (--html PATH) write it as a "
+                                   "self-contained HTML replay and exit.")
+    _view_arguments(s, drivers)
     s.set_defaults(func=cmd_view)
 
     s = sub.add_parser("plot", help="draw an episode's interaction profiles (the paper's Fig. 5 curves)")
     s.add_argument("episode", help="an episode JSON, or a `run --json` file")
-    s.add_argument("--index", type=int, default=0, help="which episode of a run file")
-    s.add_argument("--out", help="image path (default: beside the JSON, .png)")
-    s.add_argument("--panels", nargs="*", help="narrow_road lane_change left_turn crosswalk speed")
+    s.add_argument("--index", type=int, default=0, help="which episode of a run file (default: %(default)s)")
+    s.add_argument("--out", metavar="PATH", help="image path (default: beside the JSON, .png)")
+    s.add_argument("--panels", nargs="*", metavar="PANEL",
+                   help="which panels: narrow_road lane_change left_turn crosswalk speed (default: those the "
+                        "episode has data for)")
     s.set_defaults(func=cmd_plot)
 
     for name, module, help_ in DELEGATED:

@@ -77,46 +77,59 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     t = sub.add_parser("train", help="train one recogniser on a generated skeleton dataset")
-    t.add_argument("--data", required=True, help="directory the skeleton generator wrote")
-    t.add_argument("--model", default="hgnn_mstf", choices=MODEL_NAMES)
+    t.add_argument("--data", required=True, metavar="DIR", help="directory the skeleton generator wrote")
+    t.add_argument("--model", default="hgnn_mstf", choices=MODEL_NAMES,
+                   help=f"which recogniser: {', '.join(MODEL_NAMES)} (default: %(default)s)")
     t.add_argument("--protocol", default="cross_subject", choices=("cross_subject", "cross_view", "all"),
-                   help="split to train on ('all': every sequence, no test)")
-    t.add_argument("--out", required=True, help="run directory (checkpoint, log.csv, model.pt); resumes if present")
-    t.add_argument("--epochs", type=int, default=12)
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=0.05)
-    t.add_argument("--width", type=int, default=16)
-    t.add_argument("--stream", default="joint_bone", choices=("joint", "bone", "joint_bone"))
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=1)
-    t.add_argument("--no-resume", action="store_true")
-    t.add_argument("--no-progress", action="store_true")
+                   help="split to train on ('all': every sequence, no test; default: %(default)s)")
+    t.add_argument("--out", required=True, metavar="DIR",
+                   help="run directory (checkpoint, log.csv, model.pt); resumes if present")
+    t.add_argument("--epochs", type=int, default=12, help="training epochs (default: %(default)s)")
+    t.add_argument("--batch-size", type=int, default=32, help="sequences per batch (default: %(default)s)")
+    t.add_argument("--lr", type=float, default=0.05, help="SGD learning rate (default: %(default)s)")
+    t.add_argument("--width", type=int, default=16, help="the model's base channel width (default: %(default)s)")
+    t.add_argument("--stream", default="joint_bone", choices=("joint", "bone", "joint_bone"),
+                   help="input stream: joint positions, bone vectors or both (default: %(default)s)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the initialisation and batches (default: %(default)s)")
+    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: %(default)s)")
+    t.add_argument("--no-resume", action="store_true",
+                   help="start afresh even if OUT holds a checkpoint (default: resume)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="evaluate a checkpoint (default: the shipped one) on a generated dataset")
-    e.add_argument("--data", required=True)
-    e.add_argument("--json", default=None, help="write the full result (accuracy, confusion matrix) here")
-    e.add_argument("--checkpoint", default=None)
-    e.add_argument("--plot", default=None, help="write the confusion matrix plot (PNG) here")
+    e.add_argument("--data", required=True, metavar="DIR", help="directory the skeleton generator wrote")
+    e.add_argument("--json", default=None, metavar="PATH",
+                   help="write the full result (accuracy, confusion matrix) here (default: print a summary only)")
+    e.add_argument("--checkpoint", default=None, metavar="PATH",
+                   help="the checkpoint to evaluate (default: the shipped assets/recognition/hgnn_mstf.pt)")
+    e.add_argument("--plot", default=None, metavar="PATH",
+                   help="write the confusion matrix plot (PNG) here (default: none)")
     e.set_defaults(func=_eval)
 
     x = sub.add_parser("experiments", help="the full results table: 3 seeds x 2 splits x all models")
-    x.add_argument("--out", default="out/recognition", help="datasets and run directories")
-    x.add_argument("--docs", default="docs/recognition", help="results.json, results.md and plots")
-    x.add_argument("--jobs", type=int, default=2, help="runs in parallel (one thread each)")
-    x.add_argument("--quick", action="store_true", help="tiny sizes, to check the pipeline end to end")
-    x.add_argument("--no-progress", action="store_true")
+    x.add_argument("--out", default="out/recognition", metavar="DIR",
+                   help="datasets and run directories (default: %(default)s)")
+    x.add_argument("--docs", default="docs/recognition", metavar="DIR",
+                   help="results.json, results.md and plots (default: %(default)s)")
+    x.add_argument("--jobs", type=int, default=2, help="runs in parallel, one thread each (default: %(default)s)")
+    x.add_argument("--quick", action="store_true",
+                   help="tiny sizes, to check the pipeline end to end (default: the full sizes)")
+    x.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
     x.set_defaults(func=_experiments)
 
     s = sub.add_parser("ship", help="reproduce the shipped checkpoint assets/recognition/hgnn_mstf.pt")
-    s.add_argument("--out", default="out/recognition/ship")
-    s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--out", default="out/recognition/ship", metavar="DIR",
+                   help="dataset and run directory (default: %(default)s)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
     s.set_defaults(func=_ship)
 
     i = sub.add_parser("intent", help="intention accuracy on staged scenes (same wave at a bus stop / crosswalk)")
-    i.add_argument("--out", default="out/recognition/intent")
-    i.add_argument("--checkpoint", default=None)
-    i.add_argument("--json", default=None)
+    i.add_argument("--out", default="out/recognition/intent", metavar="DIR",
+                   help="where the staged scenes are written (default: %(default)s)")
+    i.add_argument("--checkpoint", default=None, metavar="PATH",
+                   help="the recogniser's checkpoint (default: the shipped one)")
+    i.add_argument("--json", default=None, metavar="PATH", help="write the full result here (default: print a summary)")
     i.set_defaults(func=_intent)
     return p
 

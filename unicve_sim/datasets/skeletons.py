@@ -594,18 +594,29 @@ def split_indices(
     return np.flatnonzero(np.isin(arrays[key], ids))
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The arguments of ``unicve-sim skeletons generate``."""
+    p = argparse.ArgumentParser(prog="unicve-sim skeletons generate", description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (skeletons.npz, skeletons.json)")
+    p.add_argument("--samples", type=int, default=800,
+                   help="number of sequences, a multiple of 8 (one per class; default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every draw: same seed, same files (default: %(default)s)")
+    p.add_argument("--subjects", type=int, default=40,
+                   help="distinct subjects (body proportions and motion style; default: %(default)s)")
+    p.add_argument("--frames", type=int, default=40, help="frames per sequence (default: %(default)s)")
+    p.add_argument("--fps", type=float, default=10.0, help="frame rate of the sequences (default: %(default)s)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="clean joints: no detector noise or dropout (default: noise on)")
+    p.add_argument("--night-fraction", type=float, default=0.3,
+                   help="share of sequences at night, with the noisier detector (default: %(default)s)")
+    p.add_argument("--occluder-probability", type=float, default=0.35,
+                   help="share of sequences with an occluder on the line of sight (default: %(default)s)")
+    return p
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``unicve-sim skeletons generate``: write the dataset and print a JSON summary."""
-    p = argparse.ArgumentParser(prog="unicve-sim skeletons generate", description=__doc__.split("\n")[0])
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--samples", type=int, default=800, help="number of sequences (multiple of 8)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--subjects", type=int, default=40)
-    p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--fps", type=float, default=10.0)
-    p.add_argument("--no-noise", action="store_true", help="clean joints (no detector noise or dropout)")
-    p.add_argument("--night-fraction", type=float, default=0.3)
-    p.add_argument("--occluder-probability", type=float, default=0.35)
+    p = build_parser()
     a = p.parse_args(argv)
     summary = generate_skeleton_dataset(
         a.out,

@@ -166,7 +166,7 @@ def add_view_arguments(p, drivers: str = "") -> None:
     p.add_argument("--live", action="store_true",
                    help="serve the live meshcat view on 127.0.0.1 (the default without --html)")
     p.add_argument("--no-live", action="store_true",
-                   help="no live view: what --html alone does already (kept for old command lines)")
+                   help="no live view: the default with --html already (kept for old command lines)")
     p.add_argument("--no-lidar", action="store_true", help="do not cast or show LiDAR points (default: shown)")
     p.add_argument("--wait", action="store_true",
                    help="live view: wait for a browser to connect before driving (default: drive at once)")

@@ -20,8 +20,10 @@ with the environment (``qpos``, mocap poses, geom colours) before every frame.
 
 from __future__ import annotations
 
+import threading
 import time
 import xml.etree.ElementTree as ET
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -103,24 +105,32 @@ class MosaicConfig:
 class SensorPhysics:
     """(MjModel, MjData) the mosaic's cameras and LiDAR read, in step with the environment's physics.
 
-    The environment's own physics when it carries every camera of ``rig``; otherwise a copy of the
+    The environment's own physics when it carries every camera of ``rig`` (and ``private`` is off);
+    otherwise a copy kept in step by :meth:`sync`: with ``private`` a copy of the environment's
+    compiled model (so a frame can be rendered from it while the environment steps on), else the
     task's MJCF with the rig added to the bus chassis, compiled once (same bodies, geoms and joints,
-    in the same order) and synchronised by :meth:`sync`.
+    in the same order).
     """
 
-    def __init__(self, env, rig, chassis_body: str = EGO_BODY):
+    def __init__(self, env, rig, chassis_body: str = EGO_BODY, *, private: bool = False):
+        import copy
+
         from unicve_sim.sensors.cameras import find_camera_id
 
         physics = env.physics
         model = physics.model.ptr
         self._env = env
         self.mirror = False
-        if all(find_camera_id(model, s.name) is not None for s in rig):
+        has_rig = all(find_camera_id(model, s.name) is not None for s in rig)
+        if has_rig and not private:
             self.model, self.data = model, physics.data.ptr
             return
-        root = env.task.root_entity.mjcf_model
-        xml = _with_cameras(root.to_xml_string(), chassis_body, rig)
-        self.model = mujoco.MjModel.from_xml_string(xml, root.get_assets())
+        if has_rig:
+            self.model = copy.copy(model)
+        else:
+            root = env.task.root_entity.mjcf_model
+            xml = _with_cameras(root.to_xml_string(), chassis_body, rig)
+            self.model = mujoco.MjModel.from_xml_string(xml, root.get_assets())
         self.data = mujoco.MjData(self.model)
         for name in ("nq", "nv", "nbody", "ngeom", "nmocap"):
             if getattr(self.model, name) != getattr(model, name):
@@ -176,11 +186,42 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
-class MosaicRenderer:
-    """Renders mosaic frames of one environment (reset it first); ``timings`` holds the last frame's costs."""
+@dataclass(frozen=True)
+class FrameInputs:
+    """What a mosaic frame shows besides the sensor images, read from the episode when it is taken.
 
-    def __init__(self, env, config: MosaicConfig | None = None, driver: Any = None):
-        from unicve_sim.sensors.camera_renderer import CameraRenderer
+    Everything the panels draw is copied here at capture time, so the frame can be composed later
+    (on the render thread) while the environment steps on.
+    """
+
+    world: Any  # the task's WorldState of that instant (the task makes a new one every step)
+    raster: np.ndarray  # the BEV raster of ``world``
+    action: tuple[float, float, float]
+    stop_line: tuple[float, int | None]  # distance to and state of the next stop line
+    route_completion: float
+    penalty: float
+    driving_score: float
+    status: str
+    infractions: int
+    infraction_counts: tuple[tuple[str, int], ...]  # the non-zero ones, most frequent first
+    nearest_actor_m: float
+    route_ahead: np.ndarray | None  # (k, 2) world points of the route around the bus
+    plan: np.ndarray | None
+    predictions: tuple[np.ndarray, ...]
+
+
+class MosaicRenderer:
+    """Renders mosaic frames of one environment (reset it first); ``timings`` holds the last frame's costs.
+
+    :meth:`frame` does it all at once. The steps behind it, for a renderer that overlaps the
+    simulation (:class:`MosaicRecorder`): :meth:`inputs` reads the episode (and syncs the sensor
+    copy), :meth:`render_cameras` and :meth:`scan_lidar` read only the sensor physics, and
+    :meth:`compose` only their results. The cameras' GL context is made by the first thread that
+    renders, which must then be the one to render and :meth:`close`.
+    """
+
+    def __init__(self, env, config: MosaicConfig | None = None, driver: Any = None, *,
+                 private_physics: bool = False):
         from unicve_sim.sensors.cameras import default_camera_rig
 
         self.config = config or MosaicConfig()
@@ -194,8 +235,8 @@ class MosaicRenderer:
         missing = [s.name for s in self.rig if s.name not in CAMERA_GRID]
         if missing:
             raise ValueError(f"cameras {missing} have no place in the mosaic grid {sorted(CAMERA_GRID)}")
-        self.sensors = SensorPhysics(env, self.rig)
-        self.cameras = CameraRenderer(self.sensors.pair, self.rig, modes=("rgb",))
+        self.sensors = SensorPhysics(env, self.rig, private=private_physics)
+        self.cameras = None  # a CameraRenderer, made on first use in the thread that renders
         self.lidar = None
         if c.lidar:
             from unicve_sim.sensors.lidar import LidarSuite
@@ -206,24 +247,76 @@ class MosaicRenderer:
         self._font_s, self._font_m, self._font_l = _font(13), _font(16), _font(34)
 
     def close(self) -> None:
-        self.cameras.close()
+        if self.cameras is not None:
+            self.cameras.close()
+            self.cameras = None
 
     # -- one frame ------------------------------------------------------------------------------------------
     def frame(self) -> np.ndarray:
-        c = self.config
         t0 = time.perf_counter()
-        self.sensors.sync()
-        images = self.cameras.render(self.sensors.pair)
+        inputs = self.inputs()
         t1 = time.perf_counter()
-        points = labels = None
-        if self.lidar is not None:
-            scans = self.lidar.scan(self.sensors.pair)
-            points = np.concatenate([s.points for s in scans.values()])
-            labels = np.concatenate([s.labels for s in scans.values()])
+        images = self.render_cameras()
         t2 = time.perf_counter()
-        world = self.task.world
-        raster = self.bev.from_world(world)
+        points, labels = self.scan_lidar()
         t3 = time.perf_counter()
+        out = self.compose(inputs, images, points, labels)
+        t4 = time.perf_counter()
+        self.timings = {"inputs_ms": 1e3 * (t1 - t0), "cameras_ms": 1e3 * (t2 - t1), "lidar_ms": 1e3 * (t3 - t2),
+                        "compose_ms": 1e3 * (t4 - t3), "total_ms": 1e3 * (t4 - t0)}
+        return out
+
+    def inputs(self) -> FrameInputs:
+        """Sync the sensor copy and read what the panels show from the episode, now."""
+        from unicve_sim.metrics import count_by_type, driving_score, infraction_penalty
+
+        self.sensors.sync()
+        task, world = self.task, self.task.world
+        mon = task.monitor
+        infractions = tuple(task.all_infractions())
+        counts = count_by_type(infractions)
+        rc = float(mon.route_completion)
+        penalty = infraction_penalty(counts, mon.off_route_fraction)
+        route = getattr(task, "route", None)
+        ahead = None
+        if route is not None:
+            s = world.route_s + np.arange(-20.0, 110.0, 2.0)
+            s = s[(s >= 0) & (s <= route.length)]
+            if len(s) > 1:
+                ahead = np.asarray(route.pose_at(s)[:, :2], dtype=np.float64)
+        dist, state = task.next_stop_line(world) if hasattr(task, "next_stop_line") else (float("inf"), None)
+        nearest = task.nearest_actor_distance(world) if hasattr(task, "nearest_actor_distance") else float("inf")
+        plan = _path_attr(self.driver, "planned_path")
+        return FrameInputs(
+            world=world, raster=self.bev.from_world(world),
+            action=tuple(float(v) for v in getattr(task, "_last_action", np.zeros(3))),
+            stop_line=(float(dist), None if state is None else int(state)),
+            route_completion=rc, penalty=penalty, driving_score=driving_score(rc, penalty),
+            status=mon.status.value, infractions=len(infractions),
+            infraction_counts=tuple(sorted(((t.value, n) for t, n in counts.items() if n > 0), key=lambda kv: -kv[1])),
+            nearest_actor_m=float(nearest), route_ahead=ahead, plan=None if plan is None else plan.copy(),
+            predictions=tuple(p.copy() for p in _predicted_paths(self.driver)))
+
+    def render_cameras(self) -> dict[str, dict[str, np.ndarray]]:
+        """The seven camera images of the sensor physics (the calling thread holds their GL context)."""
+        if self.cameras is None:
+            from unicve_sim.sensors.camera_renderer import CameraRenderer
+
+            self.cameras = CameraRenderer(self.sensors.pair, self.rig, modes=("rgb",))
+        return self.cameras.render(self.sensors.pair)
+
+    def scan_lidar(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(points in the ego frame, semantic labels) of one six-unit scan of the sensor physics."""
+        if self.lidar is None:
+            return None, None
+        scans = self.lidar.scan(self.sensors.pair)
+        return (np.concatenate([s.points for s in scans.values()]),
+                np.concatenate([s.labels for s in scans.values()]))
+
+    def compose(self, inputs: FrameInputs, images: dict, points: np.ndarray | None,
+                labels: np.ndarray | None) -> np.ndarray:
+        """The frame from its inputs, the camera images and the LiDAR points (reads nothing else)."""
+        c = self.config
         w, h = c.frame_size
         cw, ch = c.camera_width, c.camera_height
         frame = np.zeros((h, w, 3), dtype=np.uint8)
@@ -231,9 +324,9 @@ class MosaicRenderer:
             r, col = CAMERA_GRID[s.name]
             tile = images[s.name]["rgb"]
             frame[r * ch:(r + 1) * ch, col * cw:(col + 1) * cw] = tile
-        frame[2 * ch:3 * ch, 0:cw] = self._hud_panel(world)
-        frame[2 * ch:3 * ch, 2 * cw:3 * cw] = self._metrics_panel(world)
-        frame[:, 3 * cw:] = self._bev_panel(raster, world, points, labels)
+        frame[2 * ch:3 * ch, 0:cw] = self._hud_panel(inputs)
+        frame[2 * ch:3 * ch, 2 * cw:3 * cw] = self._metrics_panel(inputs)
+        frame[:, 3 * cw:] = self._bev_panel(inputs, points, labels)
         img = Image.fromarray(frame)
         d = ImageDraw.Draw(img)
         for s in self.rig:
@@ -245,15 +338,12 @@ class MosaicRenderer:
             d.line([(k * cw, 0), (k * cw, h)], fill=(0, 0, 0), width=2)
         for k in (1, 2):
             d.line([(0, k * ch), (3 * cw, k * ch)], fill=(0, 0, 0), width=2)
-        out = np.asarray(img)
-        t4 = time.perf_counter()
-        self.timings = {"sync_cameras_ms": 1e3 * (t1 - t0), "lidar_ms": 1e3 * (t2 - t1),
-                        "bev_ms": 1e3 * (t3 - t2), "compose_ms": 1e3 * (t4 - t3), "total_ms": 1e3 * (t4 - t0)}
-        return out
+        return np.asarray(img)
 
     # -- panels ---------------------------------------------------------------------------------------------
-    def _bev_panel(self, raster: np.ndarray, world, points, labels) -> np.ndarray:
+    def _bev_panel(self, inputs: FrameInputs, points, labels) -> np.ndarray:
         c = self.config
+        world, raster = inputs.world, inputs.raster
         spec = c.bev
         k = c.bev_scale
         img = render_bev_rgb(raster, scale=k)
@@ -279,16 +369,12 @@ class MosaicRenderer:
             return np.stack([ce * rel[:, 0] + se * rel[:, 1], -se * rel[:, 0] + ce * rel[:, 1]], axis=-1)
 
         # Route ahead (thin) and the driver's plan (when it publishes one).
-        route = getattr(self.task, "route", None)
-        if route is not None:
-            s = world.route_s + np.arange(-20.0, 110.0, 2.0)
-            s = s[(s >= 0) & (s <= route.length)]
-            if len(s) > 1:
-                d.line(to_px(world_to_ego(route.pose_at(s)[:, :2])), fill=(70, 140, 255), width=1)
-        plan = _path_attr(self.driver, "planned_path")
+        if inputs.route_ahead is not None:
+            d.line(to_px(world_to_ego(inputs.route_ahead)), fill=(70, 140, 255), width=1)
+        plan = inputs.plan
         if plan is not None and len(plan) > 1:
             d.line(to_px(world_to_ego(plan)), fill=(90, 255, 120), width=2)
-        for pred in _predicted_paths(self.driver):
+        for pred in inputs.predictions:
             if len(pred) > 1:
                 d.line(to_px(world_to_ego(pred)), fill=(255, 120, 255), width=1)
         # Actor boxes as outlines with a heading tick.
@@ -321,12 +407,12 @@ class MosaicRenderer:
             out = canvas
         return out
 
-    def _hud_panel(self, world) -> np.ndarray:
+    def _hud_panel(self, inputs: FrameInputs) -> np.ndarray:
         c = self.config
         img = Image.new("RGB", (c.camera_width, c.camera_height), (18, 20, 26))
         d = ImageDraw.Draw(img)
-        task = self.task
-        thr, brk, steer = (float(v) for v in getattr(task, "_last_action", np.zeros(3)))
+        task, world = self.task, inputs.world
+        thr, brk, steer = inputs.action
         d.text((10, 6), f"{task.name}  t = {world.time:6.1f} s", fill=(200, 200, 210), font=self._font_s)
         d.text((10, 24), f"{world.ego_speed * 3.6:5.1f}", fill=(255, 255, 255), font=self._font_l)
         d.text((112, 40), "km/h", fill=(200, 200, 210), font=self._font_m)
@@ -345,7 +431,7 @@ class MosaicRenderer:
                 d.line([(mid, y), (mid, y + 16)], fill=(200, 200, 200))
             else:
                 d.rectangle([bar_x + 1, y + 3, bar_x + 1 + max(0.0, min(1.0, v)) * (bar_w - 2), y + 13], fill=colour)
-        dist, state = task.next_stop_line(world) if hasattr(task, "next_stop_line") else (float("inf"), None)
+        dist, state = inputs.stop_line
         y = 160
         if state is None:
             d.text((10, y), "signal: none ahead", fill=(210, 210, 220), font=self._font_m)
@@ -357,32 +443,25 @@ class MosaicRenderer:
         d.text((10, 200), f"driver {drv}", fill=(160, 160, 170), font=self._font_s)
         return np.asarray(img)
 
-    def _metrics_panel(self, world) -> np.ndarray:
-        from unicve_sim.metrics import count_by_type, driving_score, infraction_penalty
-
+    def _metrics_panel(self, inputs: FrameInputs) -> np.ndarray:
         c = self.config
         img = Image.new("RGB", (c.camera_width, c.camera_height), (18, 20, 26))
         d = ImageDraw.Draw(img)
-        task = self.task
-        mon = task.monitor
-        infractions = tuple(task.all_infractions())
-        counts = count_by_type(infractions)
-        rc = float(mon.route_completion)
-        penalty = infraction_penalty(counts, mon.off_route_fraction)
-        ds = driving_score(rc, penalty)
+        world = inputs.world
+        rc, penalty, ds = inputs.route_completion, inputs.penalty, inputs.driving_score
         d.text((10, 6), "metrics so far", fill=(200, 200, 210), font=self._font_s)
         d.text((10, 26), f"RC {rc:5.1f} %", fill=(255, 255, 255), font=self._font_m)
         d.text((150, 26), f"DS {ds:5.1f}", fill=(255, 255, 255), font=self._font_m)
         d.rectangle([10, 50, c.camera_width - 10, 60], outline=(90, 90, 100))
         d.rectangle([11, 51, 11 + (c.camera_width - 22) * rc / 100.0, 59], fill=(70, 140, 255))
-        d.text((10, 68), f"penalty {penalty:.3f}   status {mon.status.value}", fill=(210, 210, 220),
+        d.text((10, 68), f"penalty {penalty:.3f}   status {inputs.status}", fill=(210, 210, 220),
                font=self._font_s)
-        d.text((10, 86), f"infractions {len(infractions)}", fill=(210, 210, 220), font=self._font_s)
+        d.text((10, 86), f"infractions {inputs.infractions}", fill=(210, 210, 220), font=self._font_s)
         y = 104
-        for t, n in sorted(((t, n) for t, n in counts.items() if n > 0), key=lambda kv: -kv[1])[:5]:
-            d.text((20, y), f"{t.value}: {n}", fill=(255, 170, 150), font=self._font_s)
+        for t, n in inputs.infraction_counts[:5]:
+            d.text((20, y), f"{t}: {n}", fill=(255, 170, 150), font=self._font_s)
             y += 16
-        nearest = task.nearest_actor_distance(world) if hasattr(task, "nearest_actor_distance") else float("inf")
+        nearest = inputs.nearest_actor_m
         d.text((10, 200), f"d route {world.route_d:+.2f} m   nearest actor "
                           f"{'-' if not np.isfinite(nearest) else f'{nearest:.1f} m'}",
                fill=(160, 160, 170), font=self._font_s)
@@ -416,15 +495,37 @@ def _predicted_paths(driver: Any) -> list[np.ndarray]:
 
 
 class MosaicRecorder:
-    """Writes an mp4 of mosaic frames; ``capture()`` once after reset and after every control step."""
+    """Writes an mp4 of mosaic frames; ``capture()`` once after reset and after every control step.
 
-    def __init__(self, path: str | Path, config: MosaicConfig | None, env, driver: Any = None):
+    With ``background`` (the default) the frame is made while the environment steps on: ``capture``
+    only reads the episode (:class:`FrameInputs`, the BEV raster) and syncs a private copy of the
+    physics; a GL thread renders the cameras from that copy while a LiDAR thread scans it; once both
+    are done the copy is free for the next capture, and the GL thread composes the frame and pipes it
+    to ffmpeg (a process of its own). MuJoCo's rendering and stepping, Embree's ray casts and the
+    pipe release the GIL, so on two cores the simulation, the cameras, the LiDAR and the encoder run
+    side by side. The frames are the same either way (the tests check). ``busy_s`` adds up the time
+    each stage took (stages on different threads overlap, so they may add up to more than the wall).
+    """
+
+    def __init__(self, path: str | Path, config: MosaicConfig | None, env, driver: Any = None, *,
+                 background: bool = True):
         from unicve_sim.render.video import VideoRecorder
 
         self.config = config or MosaicConfig()
-        self.renderer = MosaicRenderer(env, self.config, driver)
+        self.background = bool(background)
+        self.renderer = MosaicRenderer(env, self.config, driver, private_physics=self.background)
         self._video = VideoRecorder(path, self.config.video_config())
-        self.frame_ms: list[float] = []
+        self.frame_ms: list[float] = []  # per frame: inputs + cameras + LiDAR + compose (not the encoding)
+        #: seconds spent: capture (the caller's thread, waiting for the sensor copy included), inputs,
+        #: cameras, lidar, compose, encode (writing frames into ffmpeg's pipe)
+        self.busy_s = dict.fromkeys(("capture", "inputs", "cameras", "lidar", "compose", "encode"), 0.0)
+        self._jobs: list[Future] = []
+        self._closed = False
+        if self.background:
+            self._gl = ThreadPoolExecutor(1, thread_name_prefix="mosaic-gl")
+            self._scanner = ThreadPoolExecutor(1, thread_name_prefix="mosaic-lidar")
+            self._copy_free = threading.Event()
+            self._copy_free.set()
 
     @property
     def frames(self) -> int:
@@ -434,26 +535,107 @@ class MosaicRecorder:
     def last_frame(self) -> np.ndarray | None:
         return self._video.last_frame
 
+    @property
+    def ffmpeg_cpu_s(self) -> float | None:
+        """CPU seconds of the ffmpeg encoder process (known once the video is closed)."""
+        return self._video.encoder_cpu_s
+
     def capture(self) -> None:
-        frame = self.renderer.frame()
-        self.frame_ms.append(self.renderer.timings["total_ms"])
+        t0 = time.perf_counter()
+        if not self.background:
+            frame = self.renderer.frame()
+            tm = self.renderer.timings
+            t1 = time.perf_counter()
+            self._video.add(frame)
+            for k in ("inputs", "cameras", "lidar", "compose"):
+                self.busy_s[k] += tm[f"{k}_ms"] / 1e3
+            self.busy_s["encode"] += time.perf_counter() - t1
+            self.busy_s["capture"] += time.perf_counter() - t0
+            self.frame_ms.append(tm["total_ms"])
+            return
+        self._check_jobs()
+        self._copy_free.wait()  # the previous frame's cameras and LiDAR are done with the sensor copy
+        self._check_jobs()
+        t1 = time.perf_counter()
+        inputs = self.renderer.inputs()
+        t2 = time.perf_counter()
+        self.busy_s["inputs"] += t2 - t1
+        self._copy_free.clear()
+        scan = self._scanner.submit(self._scan)
+        self._jobs.append(self._gl.submit(self._render, inputs, scan, 1e3 * (t2 - t1)))
+        self.busy_s["capture"] += time.perf_counter() - t0
+
+    # -- the worker threads -----------------------------------------------------------------------------------
+    def _scan(self):
+        t0 = time.perf_counter()
+        out = self.renderer.scan_lidar()
+        self.busy_s["lidar"] += time.perf_counter() - t0
+        return out, time.perf_counter() - t0
+
+    def _render(self, inputs: FrameInputs, scan: Future, inputs_ms: float) -> None:
+        try:
+            t0 = time.perf_counter()
+            images = self.renderer.render_cameras()
+            t1 = time.perf_counter()
+            (points, labels), lidar_s = scan.result()
+        finally:
+            self._copy_free.set()
+        self.busy_s["cameras"] += t1 - t0
+        t2 = time.perf_counter()
+        frame = self.renderer.compose(inputs, images, points, labels)
+        t3 = time.perf_counter()
         self._video.add(frame)
+        self.busy_s["compose"] += t3 - t2
+        self.busy_s["encode"] += time.perf_counter() - t3
+        self.frame_ms.append(inputs_ms + 1e3 * ((t1 - t0) + lidar_s + (t3 - t2)))
+
+    def _check_jobs(self) -> None:
+        """Raise the error of a finished frame job, if any; forget the finished ones."""
+        done = [j for j in self._jobs if j.done()]
+        self._jobs = [j for j in self._jobs if not j.done()]
+        for j in done:
+            j.result()
+
+    def _finish(self, *, wait_ok: bool) -> None:
+        """Wait for the frame jobs (raising the first error when ``wait_ok``), free GL, stop the threads."""
+        if self._closed:
+            return
+        self._closed = True
+        if not self.background:
+            self.renderer.close()
+            return
+        first: BaseException | None = None
+        for j in self._jobs:
+            try:
+                j.result()
+            except BaseException as e:  # noqa: BLE001 - re-raised below, once the threads are stopped
+                first = first or e
+        self._jobs = []
+        try:
+            self._gl.submit(self.renderer.close).result()  # the GL context lives on that thread
+        finally:
+            self._gl.shutdown(wait=True)
+            self._scanner.shutdown(wait=True)
+        if wait_ok and first is not None:
+            raise first
 
     def close(self) -> Path:
         try:
-            return self._video.close()
-        finally:
-            self.renderer.close()
+            self._finish(wait_ok=True)
+        except BaseException:
+            self._video.abort()
+            raise
+        return self._video.close()
 
     def abort(self) -> None:
         try:
-            self._video.abort()
+            self._finish(wait_ok=False)
         finally:
-            self.renderer.close()
+            self._video.abort()
 
 
 def is_mosaic(config: Any) -> bool:
     return isinstance(config, MosaicConfig)
 
 
-__all__ = ["CAMERA_GRID", "MosaicConfig", "MosaicRecorder", "MosaicRenderer", "SensorPhysics", "is_mosaic"]
+__all__ = ["CAMERA_GRID", "FrameInputs", "MosaicConfig", "MosaicRecorder", "MosaicRenderer", "SensorPhysics", "is_mosaic"]
