@@ -3,7 +3,10 @@
 ``python -m bench.driving_tables OUT_DIR --json docs/results/driving.json --md docs/results/driving.md``
 reads every ``<task>_<driver>.json`` in ``OUT_DIR`` (the per-episode files are large: profiles) and
 writes the mean RC / DS / extended DS, infraction counts, statuses and per-scenario scores per task and
-driver, with the command that made each file.
+driver, with the command that made each file and the seed of each of its episodes: ``run --seed S
+--episodes N`` seeds episode k with S + k, so ``run TASK --seed S+k --episodes 1`` replays any one alone.
+Files made before per-episode seeds (one environment seeded S, reset N times) are recognised by all
+their episodes carrying the same seed, and said so in ``seeding``.
 """
 
 from __future__ import annotations
@@ -20,9 +23,20 @@ DRIVERS = ("expert", "no_interaction")
 SCENARIOS = ("left_turn", "bus_stop", "narrow_road", "crosswalk", "overtake")
 
 
+def seeding(seed: int, episode_seeds: list) -> str:
+    """How the episodes of a run file were seeded, in words."""
+    n = len(episode_seeds)
+    if episode_seeds == [seed + k for k in range(n)]:
+        return f"episode k seeded {seed} + k" if n > 1 else f"seeded {seed}"
+    if n > 1 and all(s == seed for s in episode_seeds):
+        return f"one environment seeded {seed}, reset {n} times (before per-episode seeds)"
+    return "episode seeds " + ", ".join(str(s) for s in episode_seeds)
+
+
 def summarise(path: Path) -> dict[str, Any]:
     r = json.loads(path.read_text())
     eps = r["episodes"]
+    seeds = [e.get("meta", {}).get("seed", r["seed"]) for e in eps]
     counts: collections.Counter = collections.Counter()
     statuses: collections.Counter = collections.Counter()
     for e in eps:
@@ -33,6 +47,7 @@ def summarise(path: Path) -> dict[str, Any]:
     out = {"task": r["task"], "driver": r["driver"], "seed": r["seed"], "episodes": len(eps), "route_completion": s["route_completion"], "driving_score": s["driving_score"],
            "extended_driving_score": s["extended_driving_score"], "infractions": dict(sorted(counts.items())),
            "statuses": dict(statuses), "mean_sim_s": sum(e["result"]["duration_s"] for e in eps) / len(eps),
+           "seeds": seeds, "seeding": seeding(r["seed"], seeds),
            "command": f"unicve-sim run {r['task']} --driver {r['driver']} --seed {r['seed']} --episodes {len(eps)}"}
     if "scenarios" in s and len(s["scenarios"]) > 1:
         keys = sorted(s["scenarios"], key=lambda k: SCENARIOS.index(k) if k in SCENARIOS else len(SCENARIOS))
@@ -78,8 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         atomic_write_json(a.json, {"rows": rows})
     if a.md:
+        schemes = sorted({r["seeding"] for r in rows})
         atomic_write_text(a.md, "# Driving results\n\nMade by `python -m bench.driving_tables` from the JSON of "
-                                "the commands in each row's `command` (`docs/results/driving.json`).\n\n" + md)
+                                "the commands in each row's `command` (`docs/results/driving.json`); seeding: "
+                                + "; ".join(schemes) + ".\n\n" + md)
     return 0
 
 

@@ -1,7 +1,8 @@
 """Shared pytest setup.
 
 ``--full`` runs the full-size version of each end-to-end check; the default size is the short one CI
-runs. Nothing is skipped either way.
+runs. Nothing is skipped in CI (``CI=true``); elsewhere the one browser check skips where Chromium is
+missing (``tests/test_viewer.py``).
 """
 
 from __future__ import annotations

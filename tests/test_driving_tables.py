@@ -7,11 +7,11 @@ import json
 from bench.driving_tables import main, summarise
 
 
-def _run_file(path, task, driver, statuses, infractions):
+def _run_file(path, task, driver, statuses, infractions, seeds=None):
     eps = []
-    for st, inf in zip(statuses, infractions):
+    for k, (st, inf) in enumerate(zip(statuses, infractions)):
         eps.append({"result": {"status": st, "duration_s": 100.0}, "infractions": [{"type": t} for t in inf],
-                    "meta": {}, "profiles": {}})
+                    "meta": {} if seeds is None else {"seed": seeds[k], "episode": k}, "profiles": {}})
     summary = {"route_completion": 75.0, "driving_score": 70.0, "extended_driving_score": 65.0,
                "scenarios": {"overtake": {"route_completion": 100.0, "driving_score": 100.0,
                                           "extended_driving_score": 95.0},
@@ -28,5 +28,15 @@ def test_summary_counts_statuses_and_infractions_and_orders_scenarios(tmp_path):
     assert row["infractions"] == {"red_light": 2, "vehicle_blocked": 1}
     assert list(row["scenarios"]) == ["left_turn", "overtake"]  # the paper's order
     assert row["command"] == "unicve-sim run bus_route --driver expert --seed 3 --episodes 2"
+    assert row["seeds"] == [3, 3] and "reset 2 times" in row["seeding"]  # a file from before per-episode seeds
     assert main([str(tmp_path), "--md", str(tmp_path / "t.md"), "--json", str(tmp_path / "t.json")]) == 0
     assert "| bus_route | expert | 2 | 75.0 | 70.0 | 65.0 |" in (tmp_path / "t.md").read_text()
+
+
+def test_rows_name_each_episodes_seed(tmp_path):
+    _run_file(tmp_path / "car_following_expert.json", "car_following", "expert", ["completed"] * 3, [[], [], []],
+              seeds=[3, 4, 5])
+    row = summarise(tmp_path / "car_following_expert.json")
+    assert row["seeds"] == [3, 4, 5] and row["seeding"] == "episode k seeded 3 + k"
+    assert main([str(tmp_path), "--md", str(tmp_path / "t.md")]) == 0
+    assert "seeding: episode k seeded 3 + k" in (tmp_path / "t.md").read_text()
