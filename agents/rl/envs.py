@@ -154,10 +154,40 @@ class DriverPolicy:
         return tensordict
 
 
+class ObservationDriverPolicy:
+    """Observation-only drivers (``pure_pursuit``) as a policy over a batch of environments: one driver
+    per batch element reads that element's observations, so it runs in ``ParallelEnv`` collectors too.
+    A driver's own state (an integrator) is kept per element and reset where ``("is_init")`` or a reset
+    of the batch shows a new episode (without an ``InitTracker`` it carries over: fine for throughput)."""
+
+    def __init__(self, driver_name: str, batch: int = 1, observation_keys: tuple[str, ...] = (
+            "ego_state", "route_ahead", "stop_line_ahead", "actors")):
+        from agents.drivers import make_driver
+
+        self.drivers = [make_driver(driver_name) for _ in range(batch)]
+        self.keys = observation_keys
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        from types import SimpleNamespace
+
+        flat = tensordict.reshape(-1)
+        if len(flat) != len(self.drivers):
+            raise ValueError(f"policy built for {len(self.drivers)} environments got a batch of {len(flat)}")
+        init = flat.get("is_init", None)
+        actions = []
+        for i, drv in enumerate(self.drivers):
+            if init is not None and bool(init[i]):
+                drv.reset(None)
+            obs = {k: flat[k][i].numpy() for k in self.keys}
+            actions.append(np.asarray(drv.act(SimpleNamespace(observation=obs)), dtype=np.float32))
+        tensordict.set("action", torch.from_numpy(np.stack(actions)).reshape(*tensordict.batch_size, 3))
+        return tensordict
+
+
 def make_env(task: str = "bus_route", seed: int = 0, **kwargs: Any) -> UnicveEnv:
     """``UnicveEnv`` with ``torch.set_num_threads(1)`` (one simulator per core: threads only contend)."""
     torch.set_num_threads(1)
     return UnicveEnv(task, seed=seed, **kwargs)
 
 
-__all__ = ["DriverPolicy", "EpisodeConfig", "UnicveEnv", "make_env"]
+__all__ = ["DriverPolicy", "EpisodeConfig", "ObservationDriverPolicy", "UnicveEnv", "make_env"]

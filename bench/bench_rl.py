@@ -1,0 +1,137 @@
+"""Learning throughput: torchrl frames per second on bus_route, one environment and ``ParallelEnv(2)``.
+
+Every row drives with the observation-only ``pure_pursuit`` driver (it runs inside collectors), over
+``--frames`` frames from a seeded reset with episodes ending and restarting as the training episode rules
+say; so the rows cover what a training run of that length sees, not a chosen stretch:
+
+* ``dm_env``: ``tasks.load`` stepped directly (no reward, no torchrl): the bar for the wrapper;
+* ``torchrl, reward w/o reference``: ``UnicveEnv.rollout`` with the unified reward minus r_l: the
+  wrapper's own cost against ``dm_env`` (target <= 10 %);
+* ``torchrl, full reward``: with r_l's expert reference planner (its cost, separately);
+* ``Collector, 1 env`` and ``Collector, ParallelEnv(2)``: frames/s into a torchrl ``Collector`` (target:
+  the pair >= 1.7x one env on two cores); the same with the BEV on.
+
+Runs unpinned (two workers need two cores); on a shared machine the ratios are the robust numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from bench.harness import machine_info, markdown_table, single_thread_env, target
+
+
+def _dm_env_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...]) -> dict[str, Any]:
+    import tasks
+    from agents.drivers import make_driver
+
+    env = tasks.load(task, seed=seed, sensors=sensors)
+    drv = make_driver("pure_pursuit")
+    ts = env.reset(seed=seed)
+    drv.reset(env)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        ts = env.step(drv.act(ts))
+        if ts.last():
+            ts = env.reset()
+            drv.reset(env)
+    dt = time.perf_counter() - t0
+    env.close()
+    return {"frames": frames, "wall_s": dt, "frames_per_s": frames / dt}
+
+
+def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], reference: bool) -> dict[str, Any]:
+    from agents.rl.envs import ObservationDriverPolicy, make_env
+    from agents.rl.reward import RewardConfig
+
+    reward = RewardConfig() if reference else RewardConfig().without("r_l")
+    env = make_env(task, seed=seed, sensors=sensors, reward=reward)
+    policy = ObservationDriverPolicy("pure_pursuit", 1)
+    env.set_seed(seed)
+    t0 = time.perf_counter()
+    td = env.rollout(frames, policy=policy, break_when_any_done=False)
+    dt = time.perf_counter() - t0
+    episodes = int(td["next", "done"].sum())
+    env.close()
+    return {"frames": int(td.shape[0]), "wall_s": dt, "frames_per_s": td.shape[0] / dt, "episodes_ended": episodes}
+
+
+def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], workers: int) -> dict[str, Any]:
+    from torchrl.collectors import Collector
+    from torchrl.envs import ParallelEnv
+
+    from agents.rl.envs import ObservationDriverPolicy, make_env
+
+    kwargs = {"task": task, "sensors": sensors}
+    env = (ParallelEnv(workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork") if workers > 1
+           else make_env(**kwargs))
+    env.set_seed(seed)
+    batch = 200
+    policy = ObservationDriverPolicy("pure_pursuit", workers)
+    collector = Collector(env, policy=policy, frames_per_batch=batch, total_frames=frames + batch)
+    it = iter(collector)
+    next(it)  # warm-up batch: worker start-up and the first reset
+    t0 = time.perf_counter()
+    got = 0
+    for td in it:
+        got += td.numel()
+    dt = time.perf_counter() - t0
+    collector.shutdown()
+    if not env.is_closed:
+        env.close()
+    return {"frames": got, "wall_s": dt, "frames_per_s": got / dt, "workers": workers}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from unicve_sim.io import atomic_write_json
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", default=None, help="where to write the JSON results")
+    ap.add_argument("--task", default="bus_route", help="task to measure")
+    ap.add_argument("--frames", type=int, default=2000, help="timed frames per row")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode of every row")
+    ap.add_argument("--quick", action="store_true", help="a seconds-long smoke run (200 frames a row)")
+    a = ap.parse_args(argv)
+    frames = 200 if a.quick else a.frames
+    if frames < 1:
+        ap.error(f"--frames must be >= 1, got {frames}")
+    single_thread_env()
+    if hasattr(os, "sched_setaffinity"):  # `unicve-sim bench` pins to one core: the pair needs two
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    state, bev = (), ("bev",)
+    rows = [
+        {"row": "dm_env (no torchrl, no reward)", **_dm_env_rate(a.task, frames, a.seed, state)},
+        {"row": "torchrl rollout, reward w/o reference", **_rollout_rate(a.task, frames, a.seed, state, False)},
+        {"row": "torchrl rollout, full reward", **_rollout_rate(a.task, frames, a.seed, state, True)},
+        {"row": "Collector, 1 env", **_collector_rate(a.task, frames, a.seed, state, 1)},
+        {"row": "Collector, ParallelEnv(2)", **_collector_rate(a.task, frames, a.seed, state, 2)},
+        {"row": "Collector, 1 env, BEV", **_collector_rate(a.task, frames, a.seed, bev, 1)},
+        {"row": "Collector, ParallelEnv(2), BEV", **_collector_rate(a.task, frames, a.seed, bev, 2)},
+    ]
+    by = {r["row"]: r["frames_per_s"] for r in rows}
+    overhead = by["dm_env (no torchrl, no reward)"] / by["torchrl rollout, reward w/o reference"] - 1.0
+    speedup = by["Collector, ParallelEnv(2)"] / by["Collector, 1 env"]
+    speedup_bev = by["Collector, ParallelEnv(2), BEV"] / by["Collector, 1 env, BEV"]
+    reference_ms = 1e3 * (1 / by["torchrl rollout, full reward"] - 1 / by["torchrl rollout, reward w/o reference"])
+    targets = [target("torchrl wrapper + reward over dm_env (fraction)", overhead, "<=", 0.10),
+               target("ParallelEnv(2) over one env, state (x)", speedup, ">=", 1.7),
+               target("ParallelEnv(2) over one env, BEV (x)", speedup_bev, ">=", 1.7)]
+    out = {"machine": machine_info(), "task": a.task, "frames": frames, "seed": a.seed,
+           "load_average": list(os.getloadavg()), "rows": rows,
+           "derived": {"wrapper_overhead_fraction": overhead, "parallel_speedup_state": speedup,
+                       "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms},
+           "targets": targets}
+    print(markdown_table(rows, ["row", "frames", "frames_per_s", "wall_s"]))
+    print(markdown_table(targets, ["target", "measured", "bar", "met"]))
+    if a.json:
+        atomic_write_json(a.json, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
