@@ -115,3 +115,13 @@ def test_noise_is_seeded_per_episode():
     a, _, _ = collect(CollectConfig("car_following", episodes=1, seed=7, max_steps=5, action_noise=0.2), progress=False)
     b, _, _ = collect(CollectConfig("car_following", episodes=1, seed=7, max_steps=5, action_noise=0.2), progress=False)
     assert np.array_equal(a["action"].numpy(), b["action"].numpy())
+
+
+def test_held_noise_changes_every_hold_steps():
+    td, _, m = collect(CollectConfig("car_following", episodes=1, seed=8, max_steps=10, action_noise=0.05,
+                                     noise_hold=5, reward=False), progress=False)
+    steer_noise = (td["action"][:, 2] - td["expert_action"][:, 2]).numpy()  # steer stays inside [-1, 1] here
+    assert np.allclose(steer_noise[:5], steer_noise[0], atol=1e-6) and np.allclose(steer_noise[5:], steer_noise[5], atol=1e-6)
+    assert abs(steer_noise[0] - steer_noise[5]) > 1e-4 and m["noise_hold"] == 5
+    with pytest.raises(ValueError, match="noise_hold"):
+        CollectConfig("car_following", noise_hold=0)

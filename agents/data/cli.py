@@ -16,7 +16,7 @@ def _collect(a: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     cfg = CollectConfig(task=a.task, driver=a.driver, episodes=a.episodes, seed=a.seed, action_noise=a.action_noise,
-                        max_steps=a.max_steps, sensors=tuple(a.sensors or ()),
+                        noise_hold=a.noise_hold, max_steps=a.max_steps, sensors=tuple(a.sensors or ()),
                         map=MapConfig(nearest=a.map_tokens), reward=not a.no_reward)
     _, _, manifest = collect(cfg, a.out, progress=not a.no_progress, overwrite=a.overwrite)
     print(json.dumps({"out": str(a.out), "task": a.task, "driver": a.driver, "episodes": a.episodes,
@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
     c.add_argument("--out", required=True, help="dataset directory (written atomically)")
     c.add_argument("--action-noise", type=float, default=0.0, help="sigma of the Gaussian added to each action component")
+    c.add_argument("--noise-hold", type=int, default=1, help="hold each noise draw for this many steps")
     c.add_argument("--max-steps", type=int, default=None, help="truncate each episode after this many steps")
     c.add_argument("--sensors", nargs="*", help="extra observables to record (e.g. bev)")
     c.add_argument("--map-tokens", type=int, default=64, help="nearest map tokens kept per step (K)")

@@ -3,7 +3,9 @@
 Episode k is ``env.reset(seed=seed + k)`` on one environment from ``tasks.load(task, seed=seed)``: the
 same episode a fresh environment with that seed would give. With ``action_noise`` > 0 the executed
 action is the driver's plus N(0, sigma) per component, clipped to the action bounds (DART-style noise
-injection: the data shows recoveries from the states the noise pushes the bus into); both the executed
+injection: the data shows recoveries from the states the noise pushes the bus into); ``noise_hold`` > 1
+holds each draw for that many steps, so the bus's future departs from what its past implies (the
+others' reactions to it are what a plan-conditioned world model learns from); both the executed
 ``action`` and the driver's clean ``expert_action`` are stored.
 
 A row is one control step t: the observation and scene the driver acted on, the action, and what the
@@ -40,6 +42,7 @@ class CollectConfig:
     episodes: int = 1
     seed: int = 0
     action_noise: float = 0.0
+    noise_hold: int = 1  # draw a new noise vector every this many steps (held noise: longer pushes)
     max_steps: int | None = None
     sensors: tuple[str, ...] = ()
     map: MapConfig = field(default_factory=MapConfig)
@@ -52,6 +55,8 @@ class CollectConfig:
             raise ValueError(f"seed must be in [0, 2**32 - episodes), got {self.seed!r}")
         if not (np.isfinite(self.action_noise) and self.action_noise >= 0):
             raise ValueError(f"action_noise must be a finite sigma >= 0, got {self.action_noise!r}")
+        if not isinstance(self.noise_hold, int) or self.noise_hold < 1:
+            raise ValueError(f"noise_hold must be an integer >= 1, got {self.noise_hold!r}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps!r}")
 
@@ -125,7 +130,9 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
             clean = validate_action(np.asarray(driver.act(ts), np.float64))
             action = clean
             if config.action_noise > 0:
-                action = np.clip(clean + rng.normal(0.0, config.action_noise, 3), ACTION_LOW, ACTION_HIGH)
+                if steps % config.noise_hold == 0:
+                    noise = rng.normal(0.0, config.action_noise, 3)
+                action = np.clip(clean + noise, ACTION_LOW, ACTION_HIGH)
             ts = env.step(action)
             steps += 1
             terms = reward.step(env, action) if reward is not None else {}
@@ -158,7 +165,7 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     manifest = {
         "task": config.task, "driver": config.driver, "episodes": config.episodes, "seed": config.seed,
         "episode_seeds": [e["seed"] for e in episodes], "action_noise": config.action_noise,
-        "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
+        "noise_hold": config.noise_hold, "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
         "map": asdict(config.map), "map_tokens": tokens.n, "signal_groups": list(tokens.signal_groups),
         "max_agents": MAX_AGENTS, "agent_features": list(AGENT_FEATURES),
         "reward_terms": list(term_names), "code_version": code_version(), "per_episode": episodes,
