@@ -110,19 +110,53 @@ def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batc
         if len(rows) < batch:
             rows = rows.repeat(batch // max(len(rows), 1) + 1)
         b = gather_windows(ds.transitions, ds.map, rows[:batch], wcfg)
-        ts = []
+        ts, cpu = [], []
         with torch.inference_mode():
             for _ in range(5):
                 model.predict(b, use_plan)
             for _ in range(repeats):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.thread_time()
                 model.predict(b, use_plan)
                 ts.append(time.perf_counter() - t)
+                cpu.append(time.thread_time() - c)  # excludes time this thread waited for a shared core
     finally:
         torch.set_num_threads(threads)
     return {"batch": batch, "modes": int(model.config.modes), "agents": wcfg.agents, "map_tokens": wcfg.map_tokens,
-            "median_ms": 1000 * float(np.median(ts)), "p90_ms": 1000 * float(np.percentile(ts, 90)),
+            "median_ms": 1000 * float(np.median(ts)), "median_thread_ms": 1000 * float(np.median(cpu)), "p90_ms": 1000 * float(np.percentile(ts, 90)),
             "parameters": int(sum(p.numel() for p in model.parameters()))}
+
+
+def plan_sensitivity(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, stride: int = 2,
+                     batch_size: int = 256) -> dict:
+    """How much the others' predicted futures move when the bus's plan changes from its recorded future
+    to stopping where it is (a plan of zeros): the expected final position (probability-weighted over the
+    modes) of every other agent, and of followers (behind the bus in its lane, within 30 m). A model that
+    ignored the plan would give 0."""
+    rows = window_starts(ds.transitions, stride)
+    shift_all, shift_follow, gap_follow = [], [], []
+    with torch.no_grad():
+        for i in range(0, len(rows), batch_size):
+            b = gather_windows(ds.transitions, ds.map, rows[i:i + batch_size], wcfg)
+            moving = b["plan"][:, -1].norm(dim=-1) > 5.0  # the bus drives on in its recorded future
+            loc_r, p_r = model.predict(b, True)
+            stop = dict(b, plan=torch.zeros_like(b["plan"]))
+            loc_s, p_s = model.predict(stop, True)
+            end_r = (loc_r[..., -1, :] * p_r[:, :, None, None]).sum(1)  # (B,N,2)
+            end_s = (loc_s[..., -1, :] * p_s[:, :, None, None]).sum(1)
+            d = (end_r - end_s).norm(dim=-1)
+            xy = b["hist"][:, :, -1, :2]
+            ok = b["valid"].clone()
+            ok[:, 0] = False
+            ok &= moving[:, None]
+            follow = ok & (xy[..., 0] < -3.0) & (xy[..., 0] > -30.0) & (xy[..., 1].abs() < 1.5)
+            shift_all.append(d[ok])
+            shift_follow.append(d[follow])
+            gap_follow.append((end_r[..., 0] - end_s[..., 0])[follow])
+    a, f, g = torch.cat(shift_all), torch.cat(shift_follow), torch.cat(gap_follow)
+    return {"windows_bus_moving": int(sum(len(x) for x in shift_all) > 0 and len(rows)),
+            "others": int(len(a)), "mean_shift_m": float(a.mean()) if len(a) else None,
+            "followers": int(len(f)), "follower_mean_shift_m": float(f.mean()) if len(f) else None,
+            "follower_mean_forward_shift_m": float(g.mean()) if len(g) else None}
 
 
 def evaluate_checkpoints(checkpoints: Sequence[str | os.PathLike], ds: Dataset, stride: int = 2) -> dict:
@@ -134,6 +168,8 @@ def evaluate_checkpoints(checkpoints: Sequence[str | os.PathLike], ds: Dataset, 
     res["checkpoints"] = [str(c) for c in checkpoints]
     res["parameters"] = int(models[0][2]["parameters"])
     res["inference"] = inference_time(models[0][1], ds, WindowConfig(**models[0][2]["window_config"]))
+    res["plan_sensitivity"] = {n: plan_sensitivity(m, ds, WindowConfig(**ck["window_config"]), stride)
+                               for n, m, ck in models}
     res["data"] = [{"task": m["task"], "episode_seeds": m["episode_seeds"], "transitions": m["transitions"]}
                    for m in ds.manifests]
     return res

@@ -73,8 +73,12 @@ def draw_window(ax, b: dict, i: int, loc: np.ndarray, probs: np.ndarray, plan: b
         for r, m in enumerate(order):
             ax.plot(loc[m, n, :, 0], loc[m, n, :, 1], color=MODE_COLOURS[r % len(MODE_COLOURS)],
                     lw=0.5 + 6.0 * probs[m], alpha=0.85, zorder=6)
-    ax.set_xlim(-radius * 0.5, radius * 1.2)
-    ax.set_ylim(-radius * 0.6, radius * 0.6)
+    pts = [hist[n, -1, :2] for n in np.flatnonzero(valid)] + [fut[n][fm[n]] for n in np.flatnonzero(valid)]
+    pts = np.vstack([p.reshape(-1, 2) for p in pts if p.size] + [np.zeros((1, 2))])
+    lo, hi = pts.min(0) - 8.0, pts.max(0) + 8.0
+    c, half = (lo + hi) / 2, max((hi - lo).max() / 2, 20.0)
+    ax.set_xlim(c[0] - half * 1.3, c[0] + half * 1.3)
+    ax.set_ylim(c[1] - half * 0.8, c[1] + half * 0.8)
     ax.set_aspect("equal")
     ax.set_title(title + "\np = " + " ".join(f"{probs[m]:.2f}" for m in order), fontsize=8)
     ax.tick_params(labelsize=7)
@@ -83,7 +87,7 @@ def draw_window(ax, b: dict, i: int, loc: np.ndarray, probs: np.ndarray, plan: b
 def plot_scenes(model, ck: dict, task: str, seed: int, steps: Sequence[int] | None, out: str | os.PathLike,
                 auto: int = 2, progress: bool = False) -> list[Path]:
     """Record seed's episode of ``task``; draw the model's modes at ``steps`` (or at the ``auto`` windows
-    where constant velocity misses most), without and with the plan input; one PNG per step."""
+    where constant velocity misses another agent most), without and with the plan input; one PNG per step."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,10 +109,14 @@ def plot_scenes(model, ck: dict, task: str, seed: int, steps: Sequence[int] | No
                                  f"(valid steps {int(step_of[rows].min())}..{int(step_of[rows].max())})")
             chosen.append(hit[0])
         chosen = torch.stack(chosen)
-    else:  # the windows where constant velocity's joint final error is largest, 2 s apart at least
+    else:  # the busiest windows (other agents moving near the bus), then where CV misses them most; 2 s apart
         b = gather_windows(ds.transitions, ds.map, rows, wcfg)
         err = torch.linalg.norm(baseline_rollout("cv", b)[..., -1, :] - b["fut"][..., -1, :], dim=-1)
-        err = torch.where(b["fut_mask"][..., -1], err, 0).amax(1)
+        err = torch.where(b["fut_mask"][..., -1], err, 0)[:, 1:].amax(1)
+        speed = torch.hypot(b["hist"][:, 1:, -1, 4], b["hist"][:, 1:, -1, 5])
+        near = torch.hypot(b["hist"][:, 1:, -1, 0], b["hist"][:, 1:, -1, 1]) < 40.0
+        moving = (b["valid"][:, 1:] & near & (speed > 1.0)).sum(1)
+        err = 10.0 * moving.float() + err.clamp(max=9.9)
         picked: list[int] = []
         for j in torch.argsort(err, descending=True).tolist():
             if all(abs(int(step_of[rows[j]]) - int(step_of[rows[p]])) > 20 for p in picked):
