@@ -87,12 +87,6 @@ def _ended(task, ts, steps: int, max_steps: int | None) -> tuple[bool, bool]:
     return False, max_steps is not None and steps >= max_steps
 
 
-def _progress(iterable_total: int | None, desc: str, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=iterable_total, desc=desc, unit="step", leave=False, disable=not enabled, mininterval=1.0)
-
-
 def collect(config: CollectConfig, out: str | os.PathLike | None = None, progress: bool = True,
             overwrite: bool = False) -> tuple[TensorDict, TensorDict, dict]:
     """Record ``config.episodes`` episodes; write them to ``out`` (when given); return
@@ -100,6 +94,7 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     import tasks
     from agents.drivers import make_driver
     from unicve_sim.actions import validate_action
+    from unicve_sim.progress import EpisodeProgress
 
     t_start = time.perf_counter()
     env = tasks.load(config.task, seed=config.seed, sensors=config.sensors) if config.sensors else \
@@ -121,7 +116,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         if reward is not None:
             reward.reset(env)
         steps = 0
-        bar = _progress(config.max_steps, f"{config.task} ep {k + 1}/{config.episodes}", progress)
+        bar = EpisodeProgress(f"{config.task} seed {ep_seed} ({k + 1}/{config.episodes})", disable=not progress,
+                              leave=False)
         while True:
             world = task.world
             agents, present = scene_agents(world, bus_size)
@@ -146,7 +142,7 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
                    **{f"reward/{n}": np.float32(terms[n]) for n in (*term_names, "reward") if term_names}}
             for key, v in row.items():
                 rows.setdefault(key, []).append(v)
-            bar.update(1)
+            bar.update_from(env)
             if terminated or truncated:
                 break
         bar.close()
