@@ -127,3 +127,18 @@ def test_plan_changes_the_prediction_of_others(data_dir):
     c, _ = m.predict(b, True)
     assert not torch.allclose(a[:, :, 1:], c[:, :, 1:])
     assert torch.isfinite(loss_fn(m, b, torch.tensor([True, False, True, False])))
+
+
+def test_plot_draws_chosen_steps(data_dir, tmp_path):
+    from agents.world_model.cli import main
+
+    ck = tmp_path / "p.pt"
+    train([data_dir / "cf"], ck, TINY, TrainConfig(steps=2, batch_size=4, eval_interval=1, val_windows=8,
+                                                   windows=WindowConfig(agents=4, map_tokens=8)), progress=False)
+    assert main(["plot", "--checkpoint", str(ck), "--task", "car_following", "--seed", "3", "--steps", "12",
+                 "--out", str(tmp_path / "png"), "--no-progress"]) == 0
+    png = tmp_path / "png" / "car_following_seed3_step12.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="step 5 "):
+        main(["plot", "--checkpoint", str(ck), "--task", "car_following", "--seed", "3", "--steps", "5",
+              "--out", str(tmp_path / "png"), "--no-progress"])

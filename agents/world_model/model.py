@@ -10,8 +10,10 @@
   then a feed-forward layer.
 * Plan conditioning: the bus's future over the horizon (teacher-forced: its recorded trajectory in
   training; a candidate plan at critic time) is encoded into one extra token that the agents attend to
-  in every self-attention; a plan-drop rate trains one model for both uses. With a plan the bus's own
-  trajectory is not predicted (it is the input).
+  in every self-attention, and, because a shared token adds the same vector to every agent, also into
+  each agent's query as the plan seen from that agent (6 points, every 0.5 s, in the agent's frame: "the
+  bus will be 8 m in front of me in 2 s"). A plan-drop rate trains one model for both uses. With a plan
+  the bus's own trajectory is not predicted (it is the input).
 * Decoder: M learned mode embeddings are added to every agent's feature (which has already attended
   to all the others), an MLP emits per-step Laplace parameters as a residual over the agent's
   constant-velocity extrapolation, and the masked mean over the agents of a mode gives that joint
@@ -32,6 +34,7 @@ from torch import nn
 from agents.world_model.data import DT, HISTORY, HORIZON, KIND_CLASSES, N_TOKEN_TYPES, SIGNAL_CLASSES
 
 POS_SCALE = 10.0  # m: inputs are divided by this
+PLAN_KNOTS = (4, 9, 14, 19, 24, 29)  # plan steps (0.5 s apart) each agent sees in its own frame
 MIN_SCALE = 0.02  # m: floor of the Laplace scale
 
 
@@ -139,6 +142,7 @@ class JTPWM(nn.Module):
         self.signal = nn.Embedding(SIGNAL_CLASSES, d)
         self.map_kv = nn.Linear(d, 2 * d)  # the map's keys and values, projected once for every block
         self.plan = mlp(HORIZON * 2, 2 * d, d)
+        self.plan_rel = mlp(len(PLAN_KNOTS) * 2, d, d)
         self.blocks = nn.ModuleList(Block(d, config.heads) for _ in range(config.layers))
         self.mode = nn.Embedding(config.modes, d)
         self.hidden = nn.Linear(d, d)  # applied as W q + W e_m: one matmul per agent, not per (mode, agent)
@@ -171,6 +175,11 @@ class JTPWM(nn.Module):
         if isinstance(use_plan, bool):
             use_plan = torch.full((B,), use_plan)
         plan = self.plan((batch["plan"] / POS_SCALE).reshape(B, -1))[:, None]
+        last = hist[:, :, -1]
+        rel = batch["plan"][:, None, list(PLAN_KNOTS)] - last[:, :, None, 0:2]  # (B,N,6,2) bus frame
+        c, s_ = last[:, :, None, 2], last[:, :, None, 3]
+        rel = torch.stack([c * rel[..., 0] + s_ * rel[..., 1], -s_ * rel[..., 0] + c * rel[..., 1]], -1)
+        q = q + self.plan_rel(rel.reshape(B, N, -1) / POS_SCALE) * use_plan[:, None, None].float()
         ctx_pad = torch.cat([~valid, ~use_plan[:, None]], 1)
         ctx_pad[:, 0] = False
         for blk in self.blocks:

@@ -105,8 +105,9 @@ def plot_scenes(model, ck: dict, task: str, seed: int, steps: Sequence[int] | No
         for s in steps:
             hit = rows[step_of[rows] == s]
             if len(hit) == 0:
-                raise ValueError(f"step {s} of {task} seed {seed} has no complete window "
-                                 f"(valid steps {int(step_of[rows].min())}..{int(step_of[rows].max())})")
+                span = f"valid steps {int(step_of[rows].min())}..{int(step_of[rows].max())}" if len(rows) else \
+                    "a window needs 9 steps before it and 30 after"
+                raise ValueError(f"step {s} of {task} seed {seed} has no complete window ({span})")
             chosen.append(hit[0])
         chosen = torch.stack(chosen)
     else:  # the busiest windows (other agents moving near the bus), then where CV misses them most; 2 s apart
