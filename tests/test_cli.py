@@ -146,8 +146,9 @@ def test_short_demo_writes_video_metrics_and_frame(tmp_path, capsys):
     metrics = json.loads((tmp_path / "demo_metrics.json").read_text())
     assert {"route_completion", "driving_score", "infraction_penalty"} <= set(metrics["result"])
     split = metrics["wall_split_s"]
-    assert {"setup", "episode", "poster", "simulate", "render", "encode", "encoder_cpu"} <= set(split)
+    assert {"setup", "episode", "poster", "simulate", "capture", "render_cpu", "encode_cpu", "encoder_cpu"} <= set(split)
     assert all(v >= 0 for v in split.values()) and split["episode"] <= metrics["wall_s"]
+    assert split["simulate"] + split["capture"] <= split["episode"]  # the episode's own thread
     out = capsys.readouterr()
     assert "route completion" in out.out and "simulate" in out.out and "render" in out.out
     assert "route|" in out.err  # the bar moves with the route, not with a count of episodes

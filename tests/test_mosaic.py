@@ -97,7 +97,7 @@ def test_background_rendering_writes_the_same_frames_as_rendering_in_line(tmp_pa
                 ts = env.step(validate_action(driver.act(ts)))
                 rec.capture()
             assert rec.close() == path
-            frames[background], busy[background] = read_frames(path), rec.busy_s
+            frames[background], busy[background] = read_frames(path), rec.cpu_s
     finally:
         env.close()
     assert len(frames[True]) == len(frames[False]) == 5

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import sys
 import time
@@ -153,8 +152,8 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     video = out / "demo.mp4"
     t0 = time.perf_counter()
-    runs, summary = run_many(args.task, args.driver, args.seed, 1, str(video), layout=args.layout, progress=True,
-                             max_steps=args.max_steps)
+    runs, _ = run_many(args.task, args.driver, args.seed, 1, str(video), layout=args.layout, progress=True,
+                       max_steps=args.max_steps)
     t1 = time.perf_counter()
     run = runs[0]
     r = run.record.result
@@ -174,18 +173,19 @@ def cmd_demo(args) -> int:
 
 
 def wall_split(wall: float, t: dict[str, float]) -> str:
-    """Where a demo's wall time went, in words: the stages of the episode overlap, so say how."""
+    """Where a demo's wall time went, in words (the mosaic's stages overlap the simulation: say how)."""
     lines = [(f"wall {wall:.1f} s: setup {t['setup']:.1f} s (compiling the town), episode {t['episode']:.1f} s, "
               f"poster {t['poster']:.1f} s")]
-    if "render" in t:
-        where = ("on two render threads of their own, overlapping the simulation" if "capture" in t
-                 else "inside the environment's steps")
-        lines.append(f"  in the episode: simulate {t['simulate']:.1f} s; render {t['render']:.1f} s and "
-                     f"encode {t['encode']:.1f} s ({where}); ffmpeg {t.get('encoder_cpu', 0.0):.1f} s CPU "
-                     f"(its own process, alongside)")
-        if "capture" in t:
-            lines.append(f"  the simulation's thread spent {t['capture']:.1f} s handing frames over and waiting "
-                         f"for the renderer")
+    if "capture" in t:  # the mosaic: its frames are made on two threads beside the simulation
+        lines.append(f"  the episode's thread: simulate {t['simulate']:.1f} s, hand frames over and wait for "
+                     f"the renderer {t['capture']:.1f} s")
+        lines.append(f"  beside it, CPU: render {t['render_cpu']:.1f} s (cameras {t['cameras_cpu']:.1f}, LiDAR "
+                     f"{t['lidar_cpu']:.1f}, panels {t['compose_cpu'] + t['inputs_cpu']:.1f}) and encode "
+                     f"{t['encode_cpu']:.1f} s on two render threads; ffmpeg {t['encoder_cpu']:.1f} s in its "
+                     f"own process")
+    elif "render" in t:  # the chase camera renders inside the environment's steps
+        lines.append(f"  in the episode: simulate {t['simulate']:.1f} s, render {t['render']:.1f} s, encode "
+                     f"{t['encode']:.1f} s (plus ffmpeg {t['encoder_cpu']:.1f} s CPU in its own process)")
     else:
         lines.append(f"  in the episode: simulate {t['simulate']:.1f} s")
     return "\n".join(lines)

@@ -40,10 +40,11 @@ class EpisodeProgress:
         self.disable = bool(disable)
         self.mininterval = float(mininterval)
         # miniters=0 turns off tqdm's dynamic miniters: a bus waiting at a red light makes no route
-        # progress, and the bar must still redraw its time and speed meanwhile.
+        # progress, and the bar must still redraw its time and speed meanwhile. Route progress comes in
+        # bursts (stops at lights and stops), so the ETA leans on the long-run rate (smoothing 0.05).
         self._bar = tqdm(total=100.0, desc=desc, disable=self.disable, leave=leave, file=file or sys.stderr,
                          bar_format=BAR_FORMAT, miniters=0, mininterval=0.0, position=position,
-                         dynamic_ncols=True)
+                         dynamic_ncols=True, smoothing=0.05)
         self._t0 = time.perf_counter()
         self._sim0: float | None = None
         self._last_draw = -math.inf

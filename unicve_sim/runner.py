@@ -27,10 +27,12 @@ class DriverError(ValueError):
 class EpisodeRun:
     """An episode's record, its length and wall time, and where that wall time went.
 
-    ``timings`` (seconds): ``simulate`` (the driver and the environment steps, on the caller's
-    thread), ``render`` and ``encode`` (the video's frames and writing them into ffmpeg; the mosaic
-    makes them on threads of its own, overlapping the simulation), ``capture`` (the caller's thread
-    handing frames to the mosaic, waiting for it included), ``encoder_cpu`` (ffmpeg's own process).
+    ``timings`` (seconds). Wall time on the caller's thread: ``simulate`` (the driver and the
+    environment's steps); with the chase video, ``render`` and ``encode`` (its frames are drawn and
+    piped inside the steps, and not counted in ``simulate``); with the mosaic, ``capture`` (handing
+    frames to its render threads, waiting for them included). CPU time: with the mosaic,
+    ``render_cpu`` (``inputs_cpu`` + ``cameras_cpu`` + ``lidar_cpu`` + ``compose_cpu``) and
+    ``encode_cpu`` on its threads, overlapping the simulation; ``encoder_cpu``, ffmpeg's own process.
     """
 
     record: EpisodeRecord
@@ -131,9 +133,9 @@ def run_episode(env, driver, *, max_steps: int | None = None, video: str | Path 
     if mosaic is not None:
         path = mosaic.close()
         frames = mosaic.frames
-        b = mosaic.busy_s
-        timings.update(render=b["inputs"] + b["cameras"] + b["lidar"] + b["compose"], encode=b["encode"],
-                       capture=b["capture"], encoder_cpu=mosaic.ffmpeg_cpu_s or 0.0)
+        timings.update(capture=mosaic.capture_s, render_cpu=mosaic.render_cpu_s, encode_cpu=mosaic.cpu_s["encode"],
+                       encoder_cpu=mosaic.ffmpeg_cpu_s or 0.0,
+                       **{f"{k}_cpu": v for k, v in mosaic.cpu_s.items() if k != "encode"})
     if not task.monitor.done:
         task.monitor.stop()
     if bar is not None:

@@ -16,6 +16,12 @@ so cameras, LiDAR, BEV and HUD all show the same instant. The cameras are render
 rig's cameras they render from the environment's own physics; otherwise (a task built without
 mounted cameras) a sensor copy of the model with the rig attached is compiled once and kept in step
 with the environment (``qpos``, mocap poses, geom colours) before every frame.
+
+:class:`MosaicRecorder` makes the frames off the simulation's thread by default: at each capture it
+copies what the panels show (:class:`FrameInputs`) and syncs a private copy of the physics, then a GL
+thread renders the cameras and a LiDAR thread scans that copy while the environment steps on, and
+the GL thread composes the frame and pipes it to ffmpeg. On the 2-core machine this overlaps the
+simulation, the two sensors and the encoder; the frames are the same as rendering in line.
 """
 
 from __future__ import annotations
@@ -503,9 +509,14 @@ class MosaicRecorder:
     are done the copy is free for the next capture, and the GL thread composes the frame and pipes it
     to ffmpeg (a process of its own). MuJoCo's rendering and stepping, Embree's ray casts and the
     pipe release the GIL, so on two cores the simulation, the cameras, the LiDAR and the encoder run
-    side by side. The frames are the same either way (the tests check). ``busy_s`` adds up the time
-    each stage took (stages on different threads overlap, so they may add up to more than the wall).
+    side by side. The frames are the same either way (the tests check).
+
+    ``cpu_s``: CPU seconds of each stage, on whichever thread ran it (inputs, cameras, lidar, compose,
+    encode: writing into ffmpeg's pipe); ``capture_s``: wall seconds the caller's thread spent in
+    ``capture``, waiting for the previous frame's sensors included.
     """
+
+    STAGES = ("inputs", "cameras", "lidar", "compose", "encode")
 
     def __init__(self, path: str | Path, config: MosaicConfig | None, env, driver: Any = None, *,
                  background: bool = True):
@@ -515,10 +526,9 @@ class MosaicRecorder:
         self.background = bool(background)
         self.renderer = MosaicRenderer(env, self.config, driver, private_physics=self.background)
         self._video = VideoRecorder(path, self.config.video_config())
-        self.frame_ms: list[float] = []  # per frame: inputs + cameras + LiDAR + compose (not the encoding)
-        #: seconds spent: capture (the caller's thread, waiting for the sensor copy included), inputs,
-        #: cameras, lidar, compose, encode (writing frames into ffmpeg's pipe)
-        self.busy_s = dict.fromkeys(("capture", "inputs", "cameras", "lidar", "compose", "encode"), 0.0)
+        self.frame_ms: list[float] = []  # per frame, CPU ms of inputs + cameras + LiDAR + compose
+        self.cpu_s = dict.fromkeys(self.STAGES, 0.0)
+        self.capture_s = 0.0
         self._jobs: list[Future] = []
         self._closed = False
         if self.background:
@@ -540,54 +550,53 @@ class MosaicRecorder:
         """CPU seconds of the ffmpeg encoder process (known once the video is closed)."""
         return self._video.encoder_cpu_s
 
+    @property
+    def render_cpu_s(self) -> float:
+        return sum(self.cpu_s[k] for k in ("inputs", "cameras", "lidar", "compose"))
+
+    def _timed(self, stage: str, fn, *args):
+        """``fn(*args)``, its CPU time (this thread's) added to ``stage``; returns (result, seconds)."""
+        c0 = time.thread_time()
+        out = fn(*args)
+        dt = time.thread_time() - c0
+        self.cpu_s[stage] += dt
+        return out, dt
+
     def capture(self) -> None:
         t0 = time.perf_counter()
-        if not self.background:
-            frame = self.renderer.frame()
-            tm = self.renderer.timings
-            t1 = time.perf_counter()
-            self._video.add(frame)
-            for k in ("inputs", "cameras", "lidar", "compose"):
-                self.busy_s[k] += tm[f"{k}_ms"] / 1e3
-            self.busy_s["encode"] += time.perf_counter() - t1
-            self.busy_s["capture"] += time.perf_counter() - t0
-            self.frame_ms.append(tm["total_ms"])
-            return
+        try:
+            if self.background:
+                self._submit()
+            else:
+                r = self.renderer
+                inputs, a = self._timed("inputs", r.inputs)
+                images, b = self._timed("cameras", r.render_cameras)
+                (points, labels), c = self._timed("lidar", r.scan_lidar)
+                frame, d = self._timed("compose", r.compose, inputs, images, points, labels)
+                self._timed("encode", self._video.add, frame)
+                self.frame_ms.append(1e3 * (a + b + c + d))
+        finally:
+            self.capture_s += time.perf_counter() - t0
+
+    def _submit(self) -> None:
         self._check_jobs()
         self._copy_free.wait()  # the previous frame's cameras and LiDAR are done with the sensor copy
         self._check_jobs()
-        t1 = time.perf_counter()
-        inputs = self.renderer.inputs()
-        t2 = time.perf_counter()
-        self.busy_s["inputs"] += t2 - t1
+        inputs, dt = self._timed("inputs", self.renderer.inputs)
         self._copy_free.clear()
-        scan = self._scanner.submit(self._scan)
-        self._jobs.append(self._gl.submit(self._render, inputs, scan, 1e3 * (t2 - t1)))
-        self.busy_s["capture"] += time.perf_counter() - t0
+        scan = self._scanner.submit(self._timed, "lidar", self.renderer.scan_lidar)
+        self._jobs.append(self._gl.submit(self._render, inputs, scan, dt))
 
-    # -- the worker threads -----------------------------------------------------------------------------------
-    def _scan(self):
-        t0 = time.perf_counter()
-        out = self.renderer.scan_lidar()
-        self.busy_s["lidar"] += time.perf_counter() - t0
-        return out, time.perf_counter() - t0
-
-    def _render(self, inputs: FrameInputs, scan: Future, inputs_ms: float) -> None:
+    # -- the GL thread --------------------------------------------------------------------------------------
+    def _render(self, inputs: FrameInputs, scan: Future, inputs_s: float) -> None:
         try:
-            t0 = time.perf_counter()
-            images = self.renderer.render_cameras()
-            t1 = time.perf_counter()
+            images, cam_s = self._timed("cameras", self.renderer.render_cameras)
             (points, labels), lidar_s = scan.result()
         finally:
             self._copy_free.set()
-        self.busy_s["cameras"] += t1 - t0
-        t2 = time.perf_counter()
-        frame = self.renderer.compose(inputs, images, points, labels)
-        t3 = time.perf_counter()
-        self._video.add(frame)
-        self.busy_s["compose"] += t3 - t2
-        self.busy_s["encode"] += time.perf_counter() - t3
-        self.frame_ms.append(inputs_ms + 1e3 * ((t1 - t0) + lidar_s + (t3 - t2)))
+        frame, compose_s = self._timed("compose", self.renderer.compose, inputs, images, points, labels)
+        self._timed("encode", self._video.add, frame)
+        self.frame_ms.append(1e3 * (inputs_s + cam_s + lidar_s + compose_s))
 
     def _check_jobs(self) -> None:
         """Raise the error of a finished frame job, if any; forget the finished ones."""
