@@ -27,11 +27,43 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from agents.rl.episode import DrivingEpisode, EpisodeConfig
+from agents.rl.intention import INTENTION_SOURCES, make_intention
 from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
 
+#: rows of the ``pedestrian_intent`` observation, and how far a pedestrian may be to fill one
+INTENT_ROWS = 4
+INTENT_RANGE_M = 40.0
 #: observables whose values the tasks keep in [0, 1]
 _UNIT_RANGE = ("bev",)
+
+
+def action_spec() -> Bounded:
+    """``[throttle 0..1, brake 0..1, steer -1..1]`` as a torchrl spec."""
+    return Bounded(torch.tensor(ACTION_LOW, dtype=torch.float32), torch.tensor(ACTION_HIGH, dtype=torch.float32),
+                   shape=(3,), dtype=torch.float32)
+
+
+def pool_bev(bev: torch.Tensor, pool: int) -> torch.Tensor:
+    """(C, H, W) BEV in [0, 1] -> (C, H/pool, W/pool) uint8 cell means (0-255)."""
+    pooled = torch.nn.functional.avg_pool2d(bev.unsqueeze(0), pool).squeeze(0)
+    return (pooled * 255.0).round().clamp(0, 255).to(torch.uint8)
+
+
+def intention_rows(task, est) -> torch.Tensor:
+    """The INTENT_ROWS nearest pedestrians of an intention estimate in the bus frame:
+    [present, x, y, P(pickup), P(yield)] (empty rows zero)."""
+    rows = np.zeros((INTENT_ROWS, 5), np.float32)
+    if len(est.names):
+        x, y, yaw = task.world.ego_pose
+        xy = task.route.path.to_world(np.clip(est.s, 0.0, task.route.length), est.d).reshape(-1, 2)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rel = (xy - (x, y)) @ np.array([[c, -s], [s, c]])
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        order = [i for i in np.argsort(dist, kind="stable") if dist[i] <= INTENT_RANGE_M][:INTENT_ROWS]
+        for r, i in enumerate(order):
+            rows[r] = (1.0, rel[i, 0], rel[i, 1], est.p_pickup[i], est.p_yield[i])
+    return torch.from_numpy(rows)
 
 
 def _obs_spec(dm_spec) -> Bounded | Unbounded:
@@ -54,13 +86,35 @@ class UnicveEnv(EnvBase):
     def __init__(self, task: str = "bus_route", seed: int = 0, sensors: tuple[str, ...] | str = (),
                  reward: RewardConfig | None = None, episode: EpisodeConfig | None = None,
                  task_options: dict[str, Any] | None = None, reward_fn: UnifiedReward | None = None,
+                 bev_pool: int = 1, intention_obs: str | None = None, with_scene: bool = False,
                  device: str | torch.device = "cpu"):
+        """``bev_pool > 1`` averages the BEV over ``bev_pool`` x ``bev_pool`` cells and hands it out as
+        uint8 (0-255; a replay buffer holds 16 x fewer bytes per frame at 4). ``intention_obs``
+        ("ground_truth" or "recognised") adds ``pedestrian_intent``: the INTENT_ROWS nearest pedestrians
+        near the route, rows [present, x, y (bus frame), P(pickup), P(yield)]. ``with_scene`` adds the world
+        model's input window of the step under ``"wm"`` (:mod:`agents.rl.world_inputs`), for the
+        world-model critic; a policy does not read it."""
         super().__init__(device=device, batch_size=torch.Size([]))
+        if isinstance(bev_pool, bool) or not isinstance(bev_pool, int) or bev_pool < 1:
+            raise ValueError(f"bev_pool must be an int >= 1, got {bev_pool!r}")
+        if intention_obs not in (None, *INTENTION_SOURCES):
+            raise ValueError(f"intention_obs must be None or one of {INTENTION_SOURCES}, got {intention_obs!r}")
         self.episode = DrivingEpisode(task, seed=seed, sensors=sensors, reward=reward, episode=episode,
                                       task_options=task_options, reward_fn=reward_fn)
         self.task_name = task
+        self.bev_pool = bev_pool
+        self.intention_obs = intention_obs
+        rf = self.episode.reward_fn
+        self._intent_source = None
+        if intention_obs is not None and rf.config.intention != intention_obs:
+            self._intent_source = make_intention(intention_obs)
         self._next_seed: int | None = int(seed)
         self._obs_keys = tuple(self.dm_env.observation_spec())
+        self._scene = None
+        if with_scene:
+            from agents.rl.world_inputs import WorldModelInputs
+
+            self._scene = WorldModelInputs(self.task)
         self._make_specs()
 
     @property
@@ -90,21 +144,50 @@ class UnicveEnv(EnvBase):
 
     def _make_specs(self) -> None:
         obs = {k: _obs_spec(s) for k, s in self.dm_env.observation_spec().items()}
+        if "bev" in obs and self.bev_pool > 1:
+            c, h, w = obs["bev"].shape
+            if h % self.bev_pool or w % self.bev_pool:
+                raise ValueError(f"bev_pool={self.bev_pool} does not divide the BEV's {h}x{w} cells")
+            obs["bev"] = Bounded(0, 255, shape=(c, h // self.bev_pool, w // self.bev_pool), dtype=torch.uint8)
+        if self.intention_obs is not None:
+            obs["pedestrian_intent"] = Unbounded(shape=(INTENT_ROWS, 5), dtype=torch.float32)
+        if self._scene is not None:
+            wm = {}
+            for k, (shape, dtype) in self._scene.specs().items():
+                if dtype == torch.bool:
+                    wm[k] = Categorical(2, shape=shape, dtype=torch.bool)
+                elif dtype == torch.int64:
+                    wm[k] = Unbounded(shape=shape, dtype=torch.int64)
+                else:
+                    wm[k] = Unbounded(shape=shape, dtype=dtype)
+            obs["wm"] = Composite(wm)
         obs["reward_terms"] = Composite({t: Unbounded(shape=(1,), dtype=torch.float32) for t in TERM_NAMES})
         self.observation_spec = Composite(obs)
-        self.action_spec = Bounded(torch.tensor(ACTION_LOW, dtype=torch.float32),
-                                   torch.tensor(ACTION_HIGH, dtype=torch.float32), shape=(3,), dtype=torch.float32)
+        self.action_spec = action_spec()
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
         self.done_spec = Composite(done=Categorical(2, shape=(1,), dtype=torch.bool),
                                    terminated=Categorical(2, shape=(1,), dtype=torch.bool),
                                    truncated=Categorical(2, shape=(1,), dtype=torch.bool))
 
     def _observation(self, ts) -> dict[str, torch.Tensor]:
-        return {k: torch.from_numpy(np.asarray(ts.observation[k], dtype=np.float32).copy()) for k in self._obs_keys}
+        out = {k: torch.from_numpy(np.asarray(ts.observation[k], dtype=np.float32).copy()) for k in self._obs_keys}
+        if "bev" in out and self.bev_pool > 1:
+            out["bev"] = pool_bev(out["bev"], self.bev_pool)
+        if self.intention_obs is not None:
+            est = (self._intent_source.estimate(self.dm_env) if self._intent_source is not None
+                   else self.episode.reward_fn.intention_estimate)
+            out["pedestrian_intent"] = intention_rows(self.task, est)
+        if self._scene is not None:
+            out["wm"] = self._scene.step(self.task.world)
+        return out
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         seed, self._next_seed = self._next_seed, None
         ts = self.episode.reset(seed)
+        if self._scene is not None:
+            self._scene.reset()
+        if self._intent_source is not None:
+            self._intent_source.reset(self.dm_env)
         out = self._observation(ts)
         out["reward_terms"] = {t: torch.zeros(1) for t in TERM_NAMES}
         false = torch.zeros(1, dtype=torch.bool)

@@ -148,6 +148,11 @@ class UnifiedReward:
             self._plans.appendleft(self.reference.plan(env))
         self.parts = {}
 
+    @property
+    def intention_estimate(self):
+        """The pedestrians' intentions at the current step (as the reward's source sees them)."""
+        return self._intent
+
     def _plan_memory(self) -> int:
         rc = self.reference.config
         return int(round(rc.horizon * rc.spacing_s / CONTROL_TIMESTEP))

@@ -1,0 +1,130 @@
+"""One frozen configuration per training run, saved beside its checkpoints (``config.json``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.rl.modules import NetworkConfig
+
+ALGOS = ("unicve", "sac", "bc")
+#: seeds the training environments draw from start at seed x TRAIN_SEED_STRIDE; validation and test
+#: seeds lie far above every training seed, so no evaluation episode was ever trained on
+TRAIN_SEED_STRIDE = 10_000
+VALIDATION_SEEDS = tuple(range(900_000, 900_005))
+TEST_SEED_BASE = 1_000_000
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run depends on. ``curriculum``: tasks trained in order, ``frames`` split evenly
+    (``task`` alone when empty). ``algo``: ``unicve`` (SAC with the world-model critic target and
+    CTX-HG), ``sac`` (the same networks, ``blend = 0``), ``bc`` (behaviour cloning on ``bc_data``)."""
+
+    algo: str = "unicve"
+    task: str = "car_following"
+    curriculum: tuple[str, ...] = ()
+    frames: int = 20_000
+    seed: int = 0
+    workers: int = 1
+    frames_per_batch: int = 200
+    init_random_frames: int = 1_000
+    batch_size: int = 256
+    updates_per_frame: float = 0.5
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 0.2
+    buffer_size: int = 100_000
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    bev_pool: int = 4
+    intention_obs: str | None = None  # None, "ground_truth" or "recognised"
+    reward_without: tuple[str, ...] = ()  # ablations: drop whole reward terms ("r_l", "r_h")
+    # the world-model critic target (UniCVE)
+    world_model: str | None = None  # JTPWM checkpoint; None: the shipped one
+    blend: float = 0.5  # weight of Q_w against the one-step TD target (0: plain SAC)
+    wm_horizon: int = 10  # steps of 0.1 s the model's scenarios are scored over
+    # behaviour cloning: pure (algo bc) or as a warm start of the actor
+    bc_data: tuple[str, ...] = ()
+    bc_steps: int = 0
+    # bookkeeping
+    eval_every: int = 5_000
+    eval_seeds: tuple[int, ...] = VALIDATION_SEEDS
+    checkpoint_every: int = 5_000
+    max_episode_steps: int | None = 1_500
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"TrainConfig.algo must be one of {ALGOS}, got {self.algo!r}")
+        ints = ("frames", "workers", "frames_per_batch", "batch_size", "buffer_size", "bev_pool", "wm_horizon",
+                "eval_every", "checkpoint_every")
+        for name in ints:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {v!r}")
+        for name in ("seed", "init_random_frames", "bc_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")
+        for name, lo, hi in (("updates_per_frame", 0.0, 64.0), ("lr", 0.0, 1.0), ("gamma", 0.0, 1.0),
+                             ("tau", 0.0, 1.0), ("alpha_init", 0.0, 100.0), ("blend", 0.0, 1.0)):
+            v = getattr(self, name)
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
+            if not ok or (name in ("lr", "alpha_init", "tau") and v == 0):
+                raise ValueError(f"TrainConfig.{name} must be a number in [{lo}, {hi}] (lr, tau, alpha_init > 0), "
+                                 f"got {v!r}")
+        if self.algo == "bc" and not self.bc_data:
+            raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
+        if self.bc_steps and not self.bc_data:
+            raise ValueError("TrainConfig.bc_steps > 0 needs bc_data")
+        if self.intention_obs not in (None, "ground_truth", "recognised"):
+            raise ValueError(f"TrainConfig.intention_obs must be None, 'ground_truth' or 'recognised', "
+                             f"got {self.intention_obs!r}")
+        if self.network.intention != (self.intention_obs is not None):
+            raise ValueError("TrainConfig.network.intention must be set exactly when intention_obs is")
+        m = self.max_episode_steps
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise ValueError(f"TrainConfig.max_episode_steps must be None or an int >= 1, got {m!r}")
+        import tasks
+
+        for t in self.tasks:
+            tasks.task_class(t)  # unknown task: an error listing the valid ones
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        return self.curriculum or (self.task,)
+
+    @property
+    def effective_blend(self) -> float:
+        return self.blend if self.algo == "unicve" else 0.0
+
+    def sensors(self) -> tuple[str, ...]:
+        return ("bev",) if self.network.bev else ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        d["network"] = NetworkConfig(**d.get("network", {}))
+        for k in ("curriculum", "reward_without", "bc_data", "eval_seeds"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+    def save(self, path: str | Path) -> None:
+        from unicve_sim.io import atomic_write_text
+
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+__all__ = ["ALGOS", "TEST_SEED_BASE", "TRAIN_SEED_STRIDE", "TrainConfig", "VALIDATION_SEEDS"]

@@ -1,0 +1,359 @@
+"""Train a driving policy with torchrl: UniCVE (SAC + the world-model critic + CTX-HG), SAC, or BC.
+
+``unicve-sim train --algo unicve|sac|bc --task T --frames N --out DIR`` (``--curriculum T1 T2 ...``).
+The script composes torchrl's pieces the way its sota-implementations do: a ``Collector`` over the
+environment (``ParallelEnv`` with ``--workers 2``), a replay buffer on ``LazyMemmapStorage``, ``SACLoss``
+(or :class:`agents.rl.objectives.JTPWMSACLoss`), ``SoftUpdate``, a CSV logger. Every ``checkpoint_every``
+frames it writes ``DIR/checkpoint.pt`` atomically (weights, optimisers, counters, random states and the
+replay buffer beside it) and ``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads);
+``--resume`` continues from the last checkpoint. Validation episodes (seeds ``VALIDATION_SEEDS``, never
+trained on) are driven deterministically every ``eval_every`` frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agents.scripts.config import ALGOS, TrainConfig
+from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_step, env_kwargs, load_checkpoint,
+                                  make_loss, make_networks, make_optimisers, make_train_env, policy_payload,
+                                  rng_state, save_checkpoint, set_rng_state)
+
+CHECKPOINT_KIND = "unicve-sim checkpoint"
+
+
+def evaluate(actor, cfg: TrainConfig, task: str, seeds: tuple[int, ...]) -> dict[str, float]:
+    """Deterministic episodes on ``seeds`` under the leaderboard's rules: mean RC, DS, extended DS,
+    return and collisions."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from agents.rl.envs import make_env
+
+    kw = env_kwargs(cfg, task, training=False)
+    kw["with_scene"] = False
+    env = make_env(**kw)
+    rows = []
+    try:
+        for seed in seeds:
+            env.set_seed(int(seed))
+            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+                td = env.rollout(20_000, policy=actor, break_when_any_done=True)
+            res = env.last_record.result
+            rows.append({"route_completion": res.route_completion, "driving_score": res.driving_score,
+                         "extended_driving_score": res.extended_driving_score,
+                         "return": float(td["next", "reward"].sum()),
+                         "collisions": sum(n for t, n in res.infractions.items() if t.value.startswith("collision"))})
+    finally:
+        env.close()
+    return {k: float(sum(r[k] for r in rows) / len(rows)) for k in rows[0]}
+
+
+class Trainer:
+    """State of one run (so a checkpoint can restore all of it)."""
+
+    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True):
+        from torchrl.data import LazyMemmapStorage, ReplayBuffer
+        from torchrl.data.replay_buffers.samplers import RandomSampler
+
+        from agents.rl.envs import action_spec
+
+        torch.set_num_threads(1)
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.out, self.progress = cfg, out, progress
+        self.spec = action_spec()
+        self.actor, self.qvalue = make_networks(cfg, self.spec)
+        self._init_lazy()
+        self.loss, self.updater = make_loss(cfg, self.actor, self.qvalue, self.spec)
+        self.opt = make_optimisers(cfg, self.loss)
+        self.bc_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.buffer_dir = out / "buffer"
+        self.rb = ReplayBuffer(storage=LazyMemmapStorage(cfg.buffer_size, scratch_dir=self.buffer_dir / "scratch"),
+                               sampler=RandomSampler(), batch_size=cfg.batch_size)
+        self.frames = 0
+        self.updates = 0
+        self.bc_done = 0
+        self.stage = 0
+        self.history: list[dict[str, Any]] = []
+        from torchrl.record.loggers.csv import CSVLogger
+
+        self.logger = CSVLogger(exp_name="log", log_dir=str(out))
+
+    def _init_lazy(self) -> None:
+        """One forward pass so every parameter exists before the optimisers see them."""
+        from tensordict import TensorDict
+
+        from agents.rl.envs import INTENT_ROWS
+
+        n = self.cfg.network
+        td = TensorDict({"ego_state": torch.zeros(1, 10), "route_ahead": torch.zeros(1, 20),
+                         "stop_line_ahead": torch.zeros(1, 4), "actors": torch.zeros(1, 8, 8)}, [1])
+        if n.intention:
+            td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
+        if n.bev:
+            side = 128 // self.cfg.bev_pool
+            td["bev"] = torch.zeros(1, n.bev_channels, side, side, dtype=torch.uint8)
+        self.actor(td)
+        td["action"] = torch.zeros(1, 3)
+        self.qvalue(td)
+
+    # -- checkpoints ------------------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {"kind": CHECKPOINT_KIND, "config": self.cfg.to_dict(), "frames": self.frames,
+                "updates": self.updates, "bc_done": self.bc_done, "stage": self.stage,
+                "loss": self.loss.state_dict(), "opt": {k: o.state_dict() for k, o in self.opt.items()},
+                "bc_opt": self.bc_opt.state_dict(), "rng": rng_state(),
+                "history": json.dumps(self.history),
+                "policy": policy_payload(self.cfg, self.actor, self.frames, self.history[-1] if self.history else {})}
+
+    def save(self) -> None:
+        if len(self.rb):
+            tmp = self.out / "buffer.tmp"
+            shutil.rmtree(tmp, ignore_errors=True)
+            self.rb.dumps(tmp)
+            final = self.out / "buffer_saved"
+            old = self.out / "buffer_saved.old"
+            shutil.rmtree(old, ignore_errors=True)
+            if final.exists():
+                final.rename(old)
+            tmp.rename(final)
+            shutil.rmtree(old, ignore_errors=True)
+        save_checkpoint(self.out / CHECKPOINT, self.state())
+        save_checkpoint(self.out / POLICY, policy_payload(self.cfg, self.actor, self.frames,
+                                                          self.history[-1] if self.history else {}))
+
+    def restore(self) -> None:
+        ck = load_checkpoint(self.out / CHECKPOINT)
+        if ck.get("kind") != CHECKPOINT_KIND:
+            raise ValueError(f"{self.out / CHECKPOINT} is not a training checkpoint")
+        saved = TrainConfig.from_dict(ck["config"])
+        if saved != self.cfg:
+            raise ValueError(f"--resume with a different configuration than {self.out / 'config.json'}")
+        self.loss.load_state_dict(ck["loss"])
+        for k, o in self.opt.items():
+            o.load_state_dict(ck["opt"][k])
+        self.bc_opt.load_state_dict(ck["bc_opt"])
+        self.frames, self.updates = int(ck["frames"]), int(ck["updates"])
+        self.bc_done, self.stage = int(ck["bc_done"]), int(ck["stage"])
+        self.history = json.loads(ck["history"])
+        set_rng_state(ck["rng"])
+        saved_buffer = self.out / "buffer_saved"
+        if saved_buffer.exists():
+            self.rb.loads(saved_buffer)
+
+    # -- phases -------------------------------------------------------------------------------------------
+    def behaviour_cloning(self) -> None:
+        cfg = self.cfg
+        steps = cfg.frames if cfg.algo == "bc" else cfg.bc_steps
+        if self.bc_done >= steps:
+            return
+        data = bc_dataset(cfg.bc_data, cfg.network.in_keys())
+        gen = torch.Generator().manual_seed(cfg.seed)
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, initial=self.bc_done, desc="behaviour cloning", disable=not self.progress, unit="step")
+        while self.bc_done < steps:
+            idx = torch.randint(len(data), (cfg.batch_size,), generator=gen)
+            loss = bc_step(self.actor, self.bc_opt, data[idx])
+            self.bc_done += 1
+            bar.update(1)
+            if self.bc_done % 200 == 0:
+                bar.set_postfix(mse=f"{loss:.4f}")
+                self.logger.log_scalar("bc_mse", loss, step=self.bc_done)
+            if cfg.algo == "bc" and self.bc_done % cfg.checkpoint_every == 0:
+                self.frames = min(self.bc_done * cfg.batch_size, len(data))
+                self._evaluate()
+                self.save()
+        bar.close()
+        if cfg.algo == "bc":
+            self.frames = len(data)  # environment frames the clone learned from (the dataset's)
+
+    def reinforcement(self) -> None:
+        from torchrl.collectors import Collector
+        from torchrl.envs.utils import ExplorationType
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        per_stage = math.ceil(cfg.frames / len(cfg.tasks))
+        bar = tqdm(total=cfg.frames, initial=self.frames, desc=f"{cfg.algo}", disable=not self.progress, unit="frame")
+        next_eval = (self.frames // cfg.eval_every + 1) * cfg.eval_every
+        next_ckpt = (self.frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+        debt = 0.0
+        while self.frames < cfg.frames:
+            self.stage = min(self.frames // per_stage, len(cfg.tasks) - 1)
+            task = cfg.tasks[self.stage]
+            stage_end = min((self.stage + 1) * per_stage, cfg.frames)
+            env = make_train_env(cfg, task, self.stage * 100 + self.frames // cfg.frames_per_batch)
+            random_left = max(cfg.init_random_frames - self.frames, 0) if cfg.bc_steps == 0 else 0
+            collector = Collector(env, policy=self.actor, frames_per_batch=cfg.frames_per_batch,
+                                  total_frames=stage_end - self.frames, init_random_frames=random_left,
+                                  exploration_type=ExplorationType.RANDOM)
+            try:
+                for data in collector:
+                    data = data.reshape(-1)
+                    self.rb.extend(data.cpu())
+                    n = data.numel()
+                    self.frames += n
+                    bar.update(n)
+                    metrics: dict[str, float] = {}
+                    if len(self.rb) >= min(cfg.init_random_frames, cfg.batch_size) or cfg.bc_steps:
+                        debt += n * cfg.updates_per_frame
+                        while debt >= 1.0:
+                            metrics = self._update()
+                            debt -= 1.0
+                    collector.update_policy_weights_()
+                    self.logger.log_scalar("train/reward_per_frame", float(data["next", "reward"].mean()),
+                                           step=self.frames)
+                    for k, v in metrics.items():
+                        self.logger.log_scalar(f"train/{k}", v, step=self.frames)
+                    if metrics:
+                        bar.set_postfix(q=f"{metrics['loss_qvalue']:.2f}", alpha=f"{metrics['alpha']:.3f}")
+                    if self.frames >= next_eval:
+                        self._evaluate()
+                        next_eval += cfg.eval_every
+                    if self.frames >= next_ckpt:
+                        self.save()
+                        next_ckpt += cfg.checkpoint_every
+            finally:
+                collector.shutdown()
+                if not env.is_closed:
+                    env.close()
+        bar.close()
+
+    def _update(self) -> dict[str, float]:
+        batch = self.rb.sample()
+        out = self.loss(batch)
+        # SACLoss detaches the critic in the actor's loss and the actor in the critic's: one backward
+        total = out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]
+        for opt in self.opt.values():
+            opt.zero_grad()
+        total.backward()
+        for opt in self.opt.values():
+            opt.step()
+        self.updater.step()
+        self.updates += 1
+        m = {k: float(v.detach()) for k, v in out.items() if v.numel() == 1}
+        q_w = getattr(self.loss, "last_q_w", None)
+        if q_w is not None:
+            m["q_w_mean"] = float(q_w.mean())
+        for v in m.values():
+            if not math.isfinite(v):
+                raise FloatingPointError(f"non-finite loss after {self.updates} updates: {m}")
+        return m
+
+    def _evaluate(self) -> None:
+        cfg = self.cfg
+        task = cfg.tasks[min(self.stage, len(cfg.tasks) - 1)]
+        t0 = time.perf_counter()
+        res = evaluate(self.actor, cfg, task, cfg.eval_seeds)
+        row = {"frames": self.frames, "updates": self.updates, "task": task, **res,
+               "eval_wall_s": time.perf_counter() - t0}
+        self.history.append(row)
+        for k, v in res.items():
+            self.logger.log_scalar(f"eval/{k}", v, step=self.frames)
+        if self.progress:
+            print(json.dumps(row), flush=True)
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run ``cfg`` into ``out``; returns the final evaluation and counters."""
+    out = Path(out)
+    if (out / CHECKPOINT).exists() and not resume:
+        raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    if resume and (out / "config.json").exists():
+        saved = TrainConfig.load(out / "config.json")
+        if saved != cfg:
+            raise ValueError(f"--resume with a different configuration than {out / 'config.json'}")
+    cfg.save(out / "config.json")
+    t0 = time.perf_counter()
+    tr = Trainer(cfg, out, progress)
+    if resume and (out / CHECKPOINT).exists():
+        tr.restore()
+    if cfg.bc_data:
+        tr.behaviour_cloning()
+    if cfg.algo != "bc":
+        tr.reinforcement()
+    if not tr.history or tr.history[-1]["frames"] != tr.frames:
+        tr._evaluate()
+    tr.save()
+    result = {"frames": tr.frames, "updates": tr.updates, "bc_steps": tr.bc_done, "wall_s": time.perf_counter() - t0,
+              "final": tr.history[-1], "history": tr.history}
+    from unicve_sim.io import atomic_write_json
+
+    atomic_write_json(out / "result.json", result)
+    return result
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="unicve-sim train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--algo", choices=ALGOS, default=d.algo, help="unicve (world-model critic), sac, or bc")
+    p.add_argument("--task", default=d.task, help="task to train on (without --curriculum)")
+    p.add_argument("--curriculum", nargs="*", default=[], help="tasks in order; --frames split evenly")
+    p.add_argument("--frames", type=int, default=d.frames, help="environment frames (bc: gradient steps)")
+    p.add_argument("--seed", type=int, default=d.seed, help="training seed (networks, environments, sampling)")
+    p.add_argument("--workers", type=int, default=d.workers, help="environments in a ParallelEnv (1: none)")
+    p.add_argument("--out", required=True, type=Path, help="run directory: config, log, checkpoints, policy")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--bev", action="store_true", help="CTX-HG on the BEV (the bev sensor on)")
+    p.add_argument("--knn-k", type=int, default=d.network.knn_k, help="CTX-HG hyperedge size K")
+    p.add_argument("--intention-obs", choices=("ground_truth", "recognised"), default=None,
+                   help="give the policy pedestrians' intentions (ground truth, or HGNN-MSTF)")
+    p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
+                   help="reward terms to drop (ablations)")
+    p.add_argument("--blend", type=float, default=d.blend, help="weight of Q_w in the critic target (unicve)")
+    p.add_argument("--wm-horizon", type=int, default=d.wm_horizon, help="steps the world-model return covers")
+    p.add_argument("--world-model", default=None, help="JTPWM checkpoint (default: the shipped one)")
+    p.add_argument("--bc-data", nargs="*", default=[], help="expert datasets (unicve-sim data collect)")
+    p.add_argument("--bc-steps", type=int, default=d.bc_steps, help="behaviour-cloning warm-start steps")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="replay sample size")
+    p.add_argument("--updates-per-frame", type=float, default=d.updates_per_frame, help="update-to-data ratio")
+    p.add_argument("--frames-per-batch", type=int, default=d.frames_per_batch, help="collector batch")
+    p.add_argument("--init-random-frames", type=int, default=d.init_random_frames,
+                   help="random-action frames before learning (0 with a BC warm start)")
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
+    p.add_argument("--gamma", type=float, default=d.gamma, help="discount")
+    p.add_argument("--eval-every", type=int, default=d.eval_every, help="frames between validation runs")
+    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every, help="frames between checkpoints")
+    p.add_argument("--max-episode-steps", type=int, default=d.max_episode_steps, help="truncate training episodes")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def config_from_args(a: argparse.Namespace) -> TrainConfig:
+    from agents.rl.modules import NetworkConfig
+
+    net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None)
+    return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
+                       workers=a.workers, network=net, intention_obs=a.intention_obs,
+                       reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
+                       world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps,
+                       batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
+                       frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,
+                       gamma=a.gamma, eval_every=a.eval_every, checkpoint_every=a.checkpoint_every,
+                       max_episode_steps=a.max_episode_steps)
+
+
+def main(argv=None) -> int:
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        cfg = config_from_args(a)
+    except (ValueError, KeyError) as e:
+        p.error(str(e))
+    res = train(cfg, a.out, resume=a.resume, progress=not a.no_progress)
+    print(json.dumps({k: v for k, v in res.items() if k != "history"}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

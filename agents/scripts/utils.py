@@ -1,0 +1,155 @@
+"""Pieces the training script composes (torchrl's sota-implementations split: script + utils + config)."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from agents.rl.episode import EpisodeConfig
+from agents.rl.modules import NetworkConfig, make_actor, make_qvalue
+from agents.rl.reward import RewardConfig
+from agents.scripts.config import TRAIN_SEED_STRIDE, TrainConfig
+
+CHECKPOINT = "checkpoint.pt"
+POLICY = "policy.pt"
+
+
+def env_kwargs(cfg: TrainConfig, task: str, training: bool = True) -> dict[str, Any]:
+    reward = RewardConfig().without(*cfg.reward_without) if cfg.reward_without else RewardConfig()
+    episode = EpisodeConfig(max_steps=cfg.max_episode_steps) if training else EpisodeConfig()
+    return {"task": task, "sensors": cfg.sensors(), "reward": reward, "episode": episode, "bev_pool": cfg.bev_pool,
+            "intention_obs": cfg.intention_obs, "with_scene": cfg.effective_blend > 0}
+
+
+def make_train_env(cfg: TrainConfig, task: str, stage: int):
+    """One environment, or ``ParallelEnv(workers)``, seeded from the run's seed and the stage."""
+    from torchrl.envs import ParallelEnv
+
+    from agents.rl.envs import make_env
+
+    kwargs = env_kwargs(cfg, task)
+    env = (ParallelEnv(cfg.workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork")
+           if cfg.workers > 1 else make_env(**kwargs))
+    env.set_seed(cfg.seed * TRAIN_SEED_STRIDE + stage * 1000)
+    return env
+
+
+def make_networks(cfg: TrainConfig, action_spec):
+    actor = make_actor(cfg.network, action_spec)
+    qvalue = make_qvalue(cfg.network)
+    return actor, qvalue
+
+
+def make_loss(cfg: TrainConfig, actor, qvalue, action_spec):
+    """torchrl's SACLoss; with ``blend > 0`` its critic target blends in the world model's Q_w."""
+    from torchrl.objectives import SoftUpdate, ValueEstimators
+
+    if cfg.effective_blend > 0:
+        from agents.rl.objectives import JTPWMSACLoss, WorldModelReturn
+
+        loss = JTPWMSACLoss(actor, qvalue, world_return=WorldModelReturn.load(cfg.world_model, cfg.wm_horizon,
+                                                                              cfg.gamma),
+                            blend=cfg.effective_blend, num_qvalue_nets=2, loss_function="l2",
+                            alpha_init=cfg.alpha_init, action_spec=action_spec)
+    else:
+        from torchrl.objectives import SACLoss
+
+        loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
+                       action_spec=action_spec)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    return loss, SoftUpdate(loss, tau=cfg.tau)
+
+
+def make_optimisers(cfg: TrainConfig, loss) -> dict[str, torch.optim.Optimizer]:
+    return {"actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.lr),
+            "critic": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.lr),
+            "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.lr)}
+
+
+def bc_dataset(paths: tuple[str, ...], keys: list[str]) -> TensorDict:
+    """Observations and the expert's clean actions of recorded datasets (``unicve-sim data collect``)."""
+    from agents.data.store import load_dataset
+
+    ds = load_dataset(list(paths))
+    tr = ds.transitions
+    missing = [k for k in keys if ("observation", k) not in tr.keys(include_nested=True)]
+    if missing:
+        raise ValueError(f"datasets {list(paths)} lack the observations {missing} the policy reads")
+    out = TensorDict({k: tr["observation", k].float() for k in keys}, batch_size=tr.batch_size)
+    out["expert_action"] = tr["expert_action"].float()
+    return out
+
+
+def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
+    """One behaviour-cloning step: the actor's deterministic action regressed on the expert's."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        pred = actor(batch.exclude("expert_action").clone(False))["action"]
+    loss = torch.nn.functional.mse_loss(pred, batch["expert_action"])
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return float(loss)
+
+
+def rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "numpy_keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "numpy_pos": int(np_state[2])}
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(("MT19937", state["numpy_keys"].numpy().astype(np.uint32), state["numpy_pos"], 0, 0.0))
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """torch.save into a temporary file, fsync, rename: a reader sees the old file or the new one."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as e:  # a truncated or foreign file: say which one
+        raise ValueError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from None
+
+
+def policy_payload(cfg: TrainConfig, actor, frames: int, metrics: dict[str, float]) -> dict[str, Any]:
+    """What a driver needs to act: the actor's weights, its network config, observation settings."""
+    return {"kind": "unicve-sim policy", "algo": cfg.algo, "network": cfg.network.to_dict(),
+            "bev_pool": cfg.bev_pool, "intention_obs": cfg.intention_obs or "", "frames": frames,
+            "tasks": list(cfg.tasks), "seed": cfg.seed, "actor": actor.state_dict(),
+            "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and math.isfinite(v)}}
+
+
+def load_policy(path: str | Path):
+    """(actor, payload) from a policy file (or a training checkpoint), weights only."""
+    from agents.rl.envs import action_spec
+
+    payload = load_checkpoint(Path(path))
+    if payload.get("kind") == "unicve-sim checkpoint":
+        payload = payload["policy"]
+    if payload.get("kind") != "unicve-sim policy":
+        raise ValueError(f"{path} is not a unicve-sim policy (kind {payload.get('kind')!r})")
+    actor = make_actor(NetworkConfig(**payload["network"]), action_spec())
+    actor.load_state_dict(payload["actor"])
+    actor.eval()
+    return actor, payload
+
+
+__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_step", "env_kwargs", "load_checkpoint", "load_policy",
+           "make_loss", "make_networks", "make_optimisers", "make_train_env", "policy_payload", "rng_state",
+           "save_checkpoint", "set_rng_state"]
