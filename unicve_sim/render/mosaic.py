@@ -59,6 +59,17 @@ for _k, _c in {Semantic.ROAD: (90, 110, 140), Semantic.MARKING: (150, 160, 180),
                Semantic.SIGNAL: (250, 250, 120)}.items():
     _POINT_COLOURS[int(_k)] = _c
 _SIGNAL_RGB = {0: (255, 45, 35), 1: (255, 190, 0), 2: (40, 220, 70)}
+_ACTOR_RGB = {int(Semantic.PEDESTRIAN): (255, 200, 120), int(Semantic.OBSTACLE): (255, 140, 240)}
+
+
+def _runs(idx: np.ndarray) -> list[tuple[int, int]]:
+    """Consecutive runs of sorted indices as [start, stop) pairs."""
+    if not idx.size:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    stops = np.concatenate([idx[breaks], [idx[-1]]]) + 1
+    return list(zip(starts.tolist(), stops.tolist()))
 
 
 def _default_bev() -> BevSpec:
@@ -333,7 +344,16 @@ class MosaicRenderer:
         frame[2 * ch:3 * ch, 0:cw] = self._hud_panel(inputs)
         frame[2 * ch:3 * ch, 2 * cw:3 * cw] = self._metrics_panel(inputs)
         frame[:, 3 * cw:] = self._bev_panel(inputs, points, labels)
-        img = Image.fromarray(frame)
+        overlay, where = self._static_overlay()
+        for rows, cols in self._overlay_boxes:
+            np.copyto(frame[rows, cols], overlay[rows, cols], where=where[rows, cols])
+        return frame
+
+    def _draw_static(self, img: Image.Image) -> None:
+        """What every frame has on top: the camera names on black tags and the grid lines."""
+        c = self.config
+        w, h = c.frame_size
+        cw, ch = c.camera_width, c.camera_height
         d = ImageDraw.Draw(img)
         for s in self.rig:
             r, col = CAMERA_GRID[s.name]
@@ -344,7 +364,27 @@ class MosaicRenderer:
             d.line([(k * cw, 0), (k * cw, h)], fill=(0, 0, 0), width=2)
         for k in (1, 2):
             d.line([(0, k * ch), (3 * cw, k * ch)], fill=(0, 0, 0), width=2)
-        return np.asarray(img)
+
+    def _static_overlay(self) -> tuple[np.ndarray, np.ndarray]:
+        """The static layer drawn once, with the mask of the pixels it covers (the same on any frame:
+        its tags are opaque and its lines solid), and the boxes holding them; a frame then only copies
+        those pixels instead of drawing them again."""
+        if getattr(self, "_overlay", None) is None:
+            w, h = self.config.frame_size
+            dark, light = Image.new("RGB", (w, h), (0, 0, 0)), Image.new("RGB", (w, h), (255, 255, 255))
+            self._draw_static(dark)
+            self._draw_static(light)
+            a, b = np.asarray(dark), np.asarray(light)
+            covered = np.all(a == b, axis=-1)  # the background shows through nowhere else
+            self._overlay, self._overlay_mask = a.copy(), np.repeat(covered[..., None], 3, axis=-1)
+            rows, cols = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
+            boxes = []
+            for lo, hi in _runs(rows):  # bands of rows, and within each the span of covered columns
+                cs = np.flatnonzero(covered[lo:hi].any(axis=0))
+                for c0, c1 in _runs(cs):
+                    boxes.append((slice(lo, hi), slice(c0, c1)))
+            self._overlay_boxes = boxes if cols.size else []
+        return self._overlay, self._overlay_mask
 
     # -- panels ---------------------------------------------------------------------------------------------
     def _bev_panel(self, inputs: FrameInputs, points, labels) -> np.ndarray:
@@ -365,7 +405,9 @@ class MosaicRenderer:
         d = ImageDraw.Draw(pil)
 
         def to_px(xy: np.ndarray) -> list[tuple[float, float]]:
-            return [(float((spec.y_left - y) * px_per_m), float((spec.x_front - x) * px_per_m)) for x, y in xy]
+            xy = np.asarray(xy, dtype=np.float64)
+            px = np.stack([(spec.y_left - xy[:, 1]) * px_per_m, (spec.x_front - xy[:, 0]) * px_per_m], axis=-1)
+            return [tuple(p) for p in px.tolist()]
 
         ex, ey, eyaw = world.ego_pose
         ce, se = np.cos(eyaw), np.sin(eyaw)
@@ -383,20 +425,25 @@ class MosaicRenderer:
         for pred in inputs.predictions:
             if len(pred) > 1:
                 d.line(to_px(world_to_ego(pred)), fill=(255, 120, 255), width=1)
-        # Actor boxes as outlines with a heading tick.
-        for i in range(world.n_actors):
-            x, y, yaw = world.actor_pose[i]
-            length, width = world.actor_size[i]
+        # Actor boxes as outlines with a heading tick, all actors' corners transformed at once.
+        n = world.n_actors
+        if n:
+            pose = np.asarray(world.actor_pose[:n])
+            size = np.asarray(world.actor_size[:n])
+            x, y, yaw = pose[:, 0:1], pose[:, 1:2], pose[:, 2:3]
             cy, sy = np.cos(yaw), np.sin(yaw)
-            hx, hy = 0.5 * length, 0.5 * width
-            corners = np.array([[x + cy * a - sy * b, y + sy * a + cy * b]
-                                for a, b in ((hx, hy), (hx, -hy), (-hx, -hy), (-hx, hy))])
-            colour = {int(Semantic.PEDESTRIAN): (255, 200, 120), int(Semantic.OBSTACLE): (255, 140, 240)}.get(
-                int(world.actor_kind[i]), (170, 210, 255))
-            pts = to_px(world_to_ego(corners))
-            d.polygon(pts, outline=colour)
-            nose = to_px(world_to_ego(np.array([[x, y], [x + cy * hx, y + sy * hx]])))
-            d.line(nose, fill=colour, width=1)
+            hx, hy = 0.5 * size[:, 0:1], 0.5 * size[:, 1:2]
+            a = np.concatenate([hx, hx, -hx, -hx], axis=1)
+            b = np.concatenate([hy, -hy, -hy, hy], axis=1)
+            corners = np.stack([x + cy * a - sy * b, y + sy * a + cy * b], axis=-1)  # (n, 4, 2)
+            noses = np.stack([np.concatenate([x, x + cy * hx], axis=1),
+                              np.concatenate([y, y + sy * hx], axis=1)], axis=-1)  # (n, 2, 2)
+            corner_px = to_px(world_to_ego(corners.reshape(-1, 2)))
+            nose_px = to_px(world_to_ego(noses.reshape(-1, 2)))
+            for i in range(n):
+                colour = _ACTOR_RGB.get(int(world.actor_kind[i]), (170, 210, 255))
+                d.polygon(corner_px[4 * i:4 * i + 4], outline=colour)
+                d.line(nose_px[2 * i:2 * i + 2], fill=colour, width=1)
         x0, x1, y0, y1 = EGO_BOX
         d.polygon(to_px(np.array([[x1, y1], [x1, y0], [x0, y0], [x0, y1]])), outline=(90, 255, 120))
         d.text((6, 4), f"BEV {spec.width_m:.0f} x {spec.length_m:.0f} m", fill=(255, 255, 255), font=self._font_s)
