@@ -262,6 +262,9 @@ class MosaicRenderer:
         self.bev = BevRasterizer(self.task.network, c.bev)
         self.timings: dict[str, float] = {}
         self._font_s, self._font_m, self._font_l = _font(13), _font(16), _font(34)
+        self._overlay: np.ndarray | None = None  # the static layer, drawn on first use
+        self._overlay_mask: np.ndarray | None = None
+        self._overlay_boxes: list[tuple[slice, slice]] = []
 
     def close(self) -> None:
         if self.cameras is not None:
@@ -352,7 +355,7 @@ class MosaicRenderer:
     def _draw_static(self, img: Image.Image) -> None:
         """What every frame has on top: the camera names on black tags and the grid lines."""
         c = self.config
-        w, h = c.frame_size
+        _, h = c.frame_size
         cw, ch = c.camera_width, c.camera_height
         d = ImageDraw.Draw(img)
         for s in self.rig:
@@ -369,7 +372,7 @@ class MosaicRenderer:
         """The static layer drawn once, with the mask of the pixels it covers (the same on any frame:
         its tags are opaque and its lines solid), and the boxes holding them; a frame then only copies
         those pixels instead of drawing them again."""
-        if getattr(self, "_overlay", None) is None:
+        if self._overlay is None:
             w, h = self.config.frame_size
             dark, light = Image.new("RGB", (w, h), (0, 0, 0)), Image.new("RGB", (w, h), (255, 255, 255))
             self._draw_static(dark)
