@@ -372,6 +372,7 @@ DELEGATED = [
     ("recognise", "agents.recognition.cli", "pedestrian action recognition (HGNN-MSTF): train | eval"),
     ("data", "agents.data.cli", "recorded driving datasets: `data collect --task T --out DIR` | info"),
     ("world-model", "agents.world_model.cli", "joint trajectory prediction world model (JTPWM): train | eval | plot"),
+    ("train", "agents.scripts.train", "train a driving policy with torchrl: --algo unicve | sac | bc"),
     ("skeletons", "unicve_sim.cli_skeletons", "skeleton datasets: `skeletons generate --out DIR --samples N`"),
 ]
 

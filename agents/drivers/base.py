@@ -31,8 +31,17 @@ def driver_names() -> list[str]:
     return sorted(_DRIVERS)
 
 
+#: ``policy:PATH`` names a learned policy file (``unicve-sim train`` writes ``DIR/policy.pt``)
+POLICY_PREFIX = "policy:"
+
+
 def make_driver(name: str, **kwargs) -> Driver:
+    if name.startswith(POLICY_PREFIX):
+        from agents.drivers.policy import PolicyDriver
+
+        return PolicyDriver(name[len(POLICY_PREFIX):], **kwargs)
     if name not in _DRIVERS:
-        raise ValueError(f"unknown driver {name!r}; valid drivers: {', '.join(driver_names())}")
+        raise ValueError(f"unknown driver {name!r}; valid drivers: {', '.join(driver_names())}, "
+                         f"or {POLICY_PREFIX}PATH for a learned policy")
     module, cls = _DRIVERS[name]
     return getattr(importlib.import_module(module), cls)(**kwargs)
