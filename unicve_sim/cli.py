@@ -263,9 +263,11 @@ def _view_arguments(s, drivers: str = "") -> None:
 
 
 def _driver_names() -> list[str]:
-    from agents.drivers.base import driver_names
+    """The registered drivers, and the learned-policy form when the registry has one."""
+    from agents.drivers import base
 
-    return driver_names()
+    prefix = getattr(base, "POLICY_PREFIX", None)
+    return [*base.driver_names(), *([f"{prefix}PATH (a learned policy)"] if prefix else [])]
 
 
 def cmd_view(args) -> int:
