@@ -51,6 +51,7 @@ class TrainConfig:
     # behaviour cloning: pure (algo bc) or as a warm start of the actor
     bc_data: tuple[str, ...] = ()
     bc_steps: int = 0
+    critic_warmup_updates: int = 500  # after a BC warm start: train the critics alone first
     # bookkeeping
     eval_every: int = 5_000
     eval_seeds: tuple[int, ...] = VALIDATION_SEEDS
@@ -66,7 +67,7 @@ class TrainConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 1, got {v!r}")
-        for name in ("seed", "init_random_frames", "bc_steps"):
+        for name in ("seed", "init_random_frames", "bc_steps", "critic_warmup_updates"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")

@@ -197,7 +197,7 @@ class Trainer:
                                   exploration_type=ExplorationType.RANDOM)
             try:
                 for data in collector:
-                    data = data.reshape(-1)
+                    data = data.reshape(-1)[: stage_end - self.frames]  # the collector rounds up to whole batches
                     self.rb.extend(data.cpu())
                     n = data.numel()
                     self.frames += n
@@ -221,6 +221,8 @@ class Trainer:
                     if self.frames >= next_ckpt:
                         self.save()
                         next_ckpt += cfg.checkpoint_every
+                    if self.frames >= stage_end:
+                        break
             finally:
                 collector.shutdown()
                 if not env.is_closed:
@@ -231,12 +233,15 @@ class Trainer:
         batch = self.rb.sample()
         out = self.loss(batch)
         # SACLoss detaches the critic in the actor's loss and the actor in the critic's: one backward
-        total = out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]
+        # a cloned actor waits for the critics to learn its values before they move it
+        warm = self.cfg.bc_steps > 0 and self.updates < self.cfg.critic_warmup_updates
+        total = out["loss_qvalue"] if warm else out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]
         for opt in self.opt.values():
             opt.zero_grad()
         total.backward()
-        for opt in self.opt.values():
-            opt.step()
+        for name, opt in self.opt.items():
+            if not (warm and name != "critic"):
+                opt.step()
         self.updater.step()
         self.updates += 1
         m = {k: float(v.detach()) for k, v in out.items() if v.numel() == 1}
