@@ -142,3 +142,24 @@ def test_plot_draws_chosen_steps(data_dir, tmp_path):
     with pytest.raises(ValueError, match="step 5 "):
         main(["plot", "--checkpoint", str(ck), "--task", "car_following", "--seed", "3", "--steps", "5",
               "--out", str(tmp_path / "png"), "--no-progress"])
+
+
+def test_results_table_from_two_checkpoints(data_dir, tmp_path):
+    from agents.data.store import load_dataset
+    from agents.world_model.evaluate import evaluate_checkpoints
+    from agents.world_model.experiments import results_markdown
+
+    cks = []
+    for s in (0, 1):
+        ck = tmp_path / f"s{s}.pt"
+        train([data_dir / "cf"], ck, TINY, TrainConfig(steps=2, batch_size=4, eval_interval=1, val_windows=8, seed=s,
+                                                       windows=WindowConfig(agents=4, map_tokens=8)), progress=False)
+        cks.append(ck)
+    res = evaluate_checkpoints(cks, load_dataset(data_dir / "cf"), stride=4)
+    agg = res["aggregate"]["all"]["all"]["joint_minFDE_6"]
+    per = [res["models"][f"s{s}"]["all"]["all"]["joint_minFDE_6"] for s in (0, 1)]
+    assert math.isclose(agg["mean"], float(np.mean(per)), rel_tol=1e-9) and agg["std"] > 0  # two different seeds
+    info = [{"seed": s, "train_wall_s": 1.0, "steps": 2, "best": {"val_nll": 0.0, "step": 1}, "train_windows": 1,
+             "val_windows": 1} for s in (0, 1)]
+    md = results_markdown(res, info, "cmd")
+    assert "| car following |" in md and "## Targets" in md and "joint_minFDE_6 at least 40%" in md

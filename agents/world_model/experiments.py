@@ -85,6 +85,32 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     lines.append("")
     lines.append("ECE per seed: " + ", ".join(f"{r['ece']:.3f}" for r in per_seed))
     inf = res["inference"]
+    lines += ["", "## Plan sensitivity", "",
+              "How far the others' expected final positions (probability-weighted over the modes) move when the plan "
+              "switches from the bus's recorded future to stopping where it is (windows where the bus drives on "
+              "at least 5 m); followers: behind the bus in its lane within 30 m; forward shift > 0 means the "
+              "follower is predicted further ahead when the bus drives on than when it stops.", "",
+              "| seed | others | mean shift (m) | followers | follower shift (m) | follower forward shift (m) |",
+              "|---|---|---|---|---|---|"]
+    for name, ps in res["plan_sensitivity"].items():
+        f = lambda v: "-" if v is None else f"{v:.3f}"
+        lines.append(f"| {name} | {ps['others']} | {f(ps['mean_shift_m'])} | {ps['followers']} | "
+                     f"{f(ps['follower_mean_shift_m'])} | {f(ps['follower_mean_forward_shift_m'])} |")
+    lines += ["", "## Targets", ""]
+    cv_all = base["cv"]["all"]["all"]
+    for k, target in (("joint_minFDE_6", 0.40), ("joint_minFDE_1", 0.25)):
+        red = 1 - a[k]["mean"] / cv_all[k]
+        lines.append(f"- {k} at least {target:.0%} below CV: {red:.1%} below -> {'met' if red >= target else 'NOT met'}")
+    worse = [f"{t} ({k})" for t in res["tasks"] for k in ("joint_minFDE_6", "joint_minFDE_1")
+             if agg["all"][t][k]["mean"] > base["cv"]["all"][t]["joint_minFDE_1"]]
+    lines.append(f"- per-scenario rows never worse than CV: {'met' if not worse else 'NOT met: ' + ', '.join(worse)}")
+    off = [(r["bins"], b_) for r in per_seed for b_ in r["bins"] if abs(b_["observed"] - b_["mean_predicted"]) > 0.1]
+    big = [b_ for _, b_ in off if b_["count"] >= 100]
+    lines.append(f"- reliability within 0.1 in every bin: {'met' if not off else 'NOT met'} "
+                 f"({len(off)} bins of {sum(len(r['bins']) for r in per_seed)} over the seeds are off, "
+                 f"{len(big)} of them with >= 100 pairs)")
+    lines.append(f"- a batch of 64 scenes, M = 6, <= 5 ms on one CPU thread: {inf['median_thread_ms']:.2f} ms thread time, "
+                 f"{inf['median_ms']:.2f} ms wall -> {'met' if inf['median_thread_ms'] <= 5.0 else 'NOT met'} on this shared machine")
     lines += ["", "## Size, speed, training", "",
               f"- parameters: {res['parameters']:,}",
               f"- inference (`JTPWM.predict`, with the plan token): batch of {inf['batch']} scenes, M = {inf['modes']}, "
