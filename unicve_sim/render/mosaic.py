@@ -26,6 +26,7 @@ simulation, the two sensors and the encoder; the frames are the same as renderin
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -562,8 +563,9 @@ class MosaicRecorder:
     side by side. The frames are the same either way (the tests check).
 
     ``cpu_s``: CPU seconds of each stage, on whichever thread ran it (inputs, cameras, lidar, compose,
-    encode: writing into ffmpeg's pipe); ``capture_s``: wall seconds the caller's thread spent in
-    ``capture``, waiting for the previous frame's sensors included.
+    encode: writing into ffmpeg's pipe), ``cameras`` with the CPU of llvmpipe's own rasteriser threads
+    (known at close); ``capture_s``: wall seconds the caller's thread spent in ``capture``, waiting
+    for the previous frame's sensors included.
     """
 
     STAGES = ("inputs", "cameras", "lidar", "compose", "encode")
@@ -579,6 +581,7 @@ class MosaicRecorder:
         self.frame_ms: list[float] = []  # per frame, CPU ms of inputs + cameras + LiDAR + compose
         self.cpu_s = dict.fromkeys(self.STAGES, 0.0)
         self.capture_s = 0.0
+        self._gl_workers_cpu0 = gl_worker_cpu_s()
         self._jobs: list[Future] = []
         self._closed = False
         if self.background:
@@ -661,7 +664,7 @@ class MosaicRecorder:
             return
         self._closed = True
         if not self.background:
-            self.renderer.close()
+            self._close_renderer()
             return
         first: BaseException | None = None
         for j in self._jobs:
@@ -671,12 +674,17 @@ class MosaicRecorder:
                 first = first or e
         self._jobs = []
         try:
-            self._gl.submit(self.renderer.close).result()  # the GL context lives on that thread
+            self._gl.submit(self._close_renderer).result()  # the GL context lives on that thread
         finally:
             self._gl.shutdown(wait=True)
             self._scanner.shutdown(wait=True)
         if wait_ok and first is not None:
             raise first
+
+    def _close_renderer(self) -> None:
+        # llvmpipe's threads go with the GL context: read their CPU first
+        self.cpu_s["cameras"] += max(0.0, gl_worker_cpu_s() - self._gl_workers_cpu0)
+        self.renderer.close()
 
     def close(self) -> Path:
         try:
@@ -691,6 +699,26 @@ class MosaicRecorder:
             self._finish(wait_ok=False)
         finally:
             self._video.abort()
+
+
+def gl_worker_cpu_s() -> float:
+    """CPU seconds of this process's llvmpipe threads (Mesa's CPU rasteriser renders the cameras on
+    threads of its own, which the rendering thread's clock does not see); 0 where /proc is missing."""
+    root = Path("/proc/self/task")
+    total = 0
+    try:
+        tasks = list(root.iterdir())
+    except OSError:
+        return 0.0
+    for t in tasks:
+        try:
+            if not (t / "comm").read_text().startswith("llvmpipe"):
+                continue
+            fields = (t / "stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])  # utime, stime in clock ticks
+        except (OSError, IndexError, ValueError):  # a thread that ended meanwhile
+            continue
+    return total / os.sysconf("SC_CLK_TCK")
 
 
 def is_mosaic(config: Any) -> bool:
