@@ -110,8 +110,8 @@ def main(argv: list[str] | None = None) -> int:
             full_ms = 1e3 * t.median
     detail: dict[str, Any] = {}
     if not a.quick:
-        from unicve_sim.render.scene import EpisodeView, ViewConfig
         from unicve_sim.render.mosaic import MosaicRenderer
+        from unicve_sim.render.scene import EpisodeView, ViewConfig
 
         mosaic = MosaicRenderer(env, driver=driver)
         parts: list[dict[str, float]] = []
