@@ -54,8 +54,8 @@ def bus_plan(action: torch.Tensor, speed: torch.Tensor, steps: int, spec: Minibu
     yaw = torch.zeros_like(v)
     xs, vs = [], []
     for _ in range(steps):
-        resist = torch.where(v > 0.05, brake + roll, torch.zeros_like(v))
-        acc = (drive - resist - 0.5 * spec.air_density * spec.drag_area * v * v) / spec.mass
+        # brakes and rolling resistance oppose motion and never push the bus backwards (the clamp)
+        acc = (drive - brake - roll - 0.5 * spec.air_density * spec.drag_area * v * v) / spec.mass
         v = (v + acc * dt).clamp(min=0.0, max=spec.max_speed)
         yaw = yaw + v / spec.wheelbase * torch.tan(delta) * dt
         x = x + v * torch.cos(yaw) * dt

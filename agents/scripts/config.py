@@ -93,7 +93,10 @@ class TrainConfig:
         import tasks
 
         for t in self.tasks:
-            tasks.task_class(t)  # unknown task: an error listing the valid ones
+            try:
+                tasks.task_class(t)
+            except KeyError as e:  # UnknownTaskError lists the valid tasks
+                raise ValueError(f"TrainConfig: {e}") from None
 
     @property
     def tasks(self) -> tuple[str, ...]:

@@ -31,13 +31,13 @@ CHECKPOINT_KIND = "unicve-sim checkpoint"
 
 
 def evaluate(actor, cfg: TrainConfig, task: str, seeds: tuple[int, ...]) -> dict[str, float]:
-    """Deterministic episodes on ``seeds`` under the leaderboard's rules: mean RC, DS, extended DS,
+    """Deterministic validation episodes on ``seeds`` (training episode rules): mean RC, DS, extended DS,
     return and collisions."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from agents.rl.envs import make_env
 
-    kw = env_kwargs(cfg, task, training=False)
+    kw = env_kwargs(cfg, task, training=True)  # the training episode rules (a test uses the leaderboard's)
     kw["with_scene"] = False
     env = make_env(**kw)
     rows = []
@@ -75,6 +75,7 @@ class Trainer:
         self.opt = make_optimisers(cfg, self.loss)
         self.bc_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.buffer_dir = out / "buffer"
+        shutil.rmtree(self.buffer_dir, ignore_errors=True)  # scratch space; the saved copy is buffer_saved/
         self.rb = ReplayBuffer(storage=LazyMemmapStorage(cfg.buffer_size, scratch_dir=self.buffer_dir / "scratch"),
                                sampler=RandomSampler(), batch_size=cfg.batch_size)
         self.frames = 0
@@ -134,7 +135,7 @@ class Trainer:
         if ck.get("kind") != CHECKPOINT_KIND:
             raise ValueError(f"{self.out / CHECKPOINT} is not a training checkpoint")
         saved = TrainConfig.from_dict(ck["config"])
-        if saved != self.cfg:
+        if not same_run(saved, self.cfg):
             raise ValueError(f"--resume with a different configuration than {self.out / 'config.json'}")
         self.loss.load_state_dict(ck["loss"])
         for k, o in self.opt.items():
@@ -164,7 +165,7 @@ class Trainer:
             loss = bc_step(self.actor, self.bc_opt, data[idx])
             self.bc_done += 1
             bar.update(1)
-            if self.bc_done % 200 == 0:
+            if self.bc_done % 200 == 0 or self.bc_done == steps:
                 bar.set_postfix(mse=f"{loss:.4f}")
                 self.logger.log_scalar("bc_mse", loss, step=self.bc_done)
             if cfg.algo == "bc" and self.bc_done % cfg.checkpoint_every == 0:
@@ -267,6 +268,16 @@ class Trainer:
             print(json.dumps(row), flush=True)
 
 
+#: what a resumed run may change: how long it goes on and how often it reports
+EXTENDABLE = ("frames", "eval_every", "checkpoint_every")
+
+
+def same_run(a: TrainConfig, b: TrainConfig) -> bool:
+    from dataclasses import replace
+
+    return replace(a, **{k: getattr(b, k) for k in EXTENDABLE}) == b
+
+
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run ``cfg`` into ``out``; returns the final evaluation and counters."""
     out = Path(out)
@@ -275,7 +286,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     out.mkdir(parents=True, exist_ok=True)
     if resume and (out / "config.json").exists():
         saved = TrainConfig.load(out / "config.json")
-        if saved != cfg:
+        if not same_run(saved, cfg):
             raise ValueError(f"--resume with a different configuration than {out / 'config.json'}")
     cfg.save(out / "config.json")
     t0 = time.perf_counter()

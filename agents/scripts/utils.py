@@ -96,7 +96,7 @@ def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
     opt.zero_grad()
     loss.backward()
     opt.step()
-    return float(loss)
+    return float(loss.detach())
 
 
 def rng_state() -> dict[str, Any]:
