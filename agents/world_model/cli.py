@@ -14,7 +14,7 @@ def _train(a: argparse.Namespace) -> int:
     from agents.world_model.model import ModelConfig
     from agents.world_model.train import TrainConfig, train
 
-    mcfg = ModelConfig(d_model=a.d_model, layers=a.layers, modes=a.modes, plan_drop=a.plan_drop)
+    mcfg = ModelConfig(d_model=a.d_model, layers=a.layers, heads=a.heads, modes=a.modes, plan_drop=a.plan_drop)
     tcfg = TrainConfig(steps=a.steps, batch_size=a.batch_size, lr=a.lr, seed=a.seed, eval_interval=a.eval_interval,
                        windows=WindowConfig(agents=a.agents, map_tokens=a.map_tokens))
     res = train(a.data, a.out, mcfg, tcfg, progress=not a.no_progress)
@@ -68,10 +68,17 @@ def _plot(a: argparse.Namespace) -> int:
 
 
 def _experiments(a: argparse.Namespace) -> int:
-    from agents.world_model.experiments import run_experiments
+    from agents.world_model.experiments import render_results, run_experiments
+
+    if a.render_only:
+        cmd = f"unicve-sim world-model experiments --data-root {a.data_root} --out {a.out} --steps {a.steps}"
+        print(render_results(Path(a.docs), cmd))
+        return 0
+    from agents.world_model.model import ModelConfig
 
     run_experiments(Path(a.data_root), Path(a.out), Path(a.docs), seeds=tuple(a.seeds), steps=a.steps,
-                    ship=Path(a.ship) if a.ship else None, progress=not a.no_progress)
+                    ship=Path(a.ship) if a.ship else None, progress=not a.no_progress,
+                    model_config=ModelConfig(d_model=a.d_model, layers=a.layers, heads=a.heads))
     return 0
 
 
@@ -88,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-interval", type=int, default=250)
     t.add_argument("--d-model", type=int, default=64)
     t.add_argument("--layers", type=int, default=2)
+    t.add_argument("--heads", type=int, default=4)
     t.add_argument("--modes", type=int, default=6)
     t.add_argument("--plan-drop", type=float, default=0.5, help="share of training scenes without the plan input")
     t.add_argument("--agents", type=int, default=8, help="agents per scene (the bus and the nearest others)")
@@ -122,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     x.add_argument("--steps", type=int, default=3000)
     x.add_argument("--ship", help="copy the seed-0 checkpoint here (e.g. assets/world_model/jtpwm.pt)")
+    x.add_argument("--d-model", type=int, default=64)
+    x.add_argument("--layers", type=int, default=2)
+    x.add_argument("--heads", type=int, default=4)
+    x.add_argument("--render-only", action="store_true", help="only rewrite results.md from the docs' results.json")
     x.add_argument("--no-progress", action="store_true")
     x.set_defaults(func=_experiments)
     return p

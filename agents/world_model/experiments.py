@@ -74,14 +74,14 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     lines += ["", "## Calibration of the scene-mode probabilities (all agents, no plan)", "",
               "Each (scene, mode) pair: predicted probability against whether that mode was the scene's joint-best "
               "(by joint ADE). ![reliability](reliability.png)", "",
-              "| bin | pairs | mean predicted | observed (per seed) |", "|---|---|---|---|"]
+              "| bin | per seed: observed (mean predicted, pairs) |", "|---|---|"]
     per_seed = [r["all"]["reliability"] for r in res["models"].values()]
-    for i, b in enumerate(per_seed[0]["bins"]):
-        obs = []
+    for lo in sorted({b_["lo"] for r in per_seed for b_ in r["bins"]}):
+        cells = []
         for r in per_seed:
-            hit = [x for x in r["bins"] if x["lo"] == b["lo"]]
-            obs.append(f"{hit[0]['observed']:.2f} ({hit[0]['mean_predicted']:.2f}, n={hit[0]['count']})" if hit else "-")
-        lines.append(f"| {b['lo']:.1f}-{b['hi']:.1f} | {b['count']} | {b['mean_predicted']:.2f} | {'; '.join(obs)} |")
+            hit = [x for x in r["bins"] if x["lo"] == lo]
+            cells.append(f"{hit[0]['observed']:.2f} ({hit[0]['mean_predicted']:.2f}, n={hit[0]['count']})" if hit else "-")
+        lines.append(f"| {lo:.1f}-{lo + 0.1:.1f} | {'; '.join(cells)} |")
     lines.append("")
     lines.append("ECE per seed: " + ", ".join(f"{r['ece']:.3f}" for r in per_seed))
     inf = res["inference"]
@@ -125,6 +125,18 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     return "\n".join(lines)
 
 
+def render_results(docs_dir: Path, command: str) -> Path:
+    """Rewrite results.md and reliability.png from an existing results.json (no training, no evaluation)."""
+    import json
+
+    from agents.world_model.plot import plot_reliability
+    from unicve_sim.io import atomic_write_text
+
+    res = json.loads((docs_dir / "results.json").read_text())
+    plot_reliability(res, docs_dir / "reliability.png")
+    return atomic_write_text(docs_dir / "results.md", results_markdown(res, res["training"], command))
+
+
 def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[int] = (0, 1, 2), steps: int = 3000,
                     ship: Path | None = None, progress: bool = True, model_config: ModelConfig = ModelConfig(),
                     train_only: bool = False) -> dict:
@@ -155,6 +167,9 @@ def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[
     atomic_write_json(docs_dir / "results.json", res)
     plot_reliability(res, docs_dir / "reliability.png")
     cmd = f"unicve-sim world-model experiments --data-root {data_root} --out {out} --steps {steps}"
+    if model_config != ModelConfig():
+        cmd += f" --d-model {model_config.d_model} --layers {model_config.layers} --heads {model_config.heads}"
+    cmd += f" --docs {docs_dir}"
     atomic_write_text(docs_dir / "results.md", results_markdown(res, infos, cmd))
     if ship is not None:
         ship.parent.mkdir(parents=True, exist_ok=True)
