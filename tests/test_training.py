@@ -125,3 +125,14 @@ def test_train_config_rejects_bad_values():
         TrainConfig(algo="bc")
     with pytest.raises(ValueError, match="unknown task"):
         TrainConfig(task="moon_landing")
+
+
+def test_ctx_hg_reads_the_bev_in_training(tmp_path):
+    from agents.scripts.train import train
+
+    net = NetworkConfig(hidden=32, actor_feat=16, bev=True, ctx_dim=16, top_n=16, knn_k=5)
+    cfg = TrainConfig(algo="sac", seed=3, **{**SMALL, "frames": 120, "network": net, "checkpoint_every": 120})
+    res = train(cfg, tmp_path / "run", progress=False)
+    assert res["frames"] == 120 and res["updates"] > 0
+    payload = torch.load(tmp_path / "run" / "policy.pt", weights_only=True)
+    assert payload["network"]["bev"] is True and payload["bev_pool"] == 4

@@ -230,15 +230,22 @@ def plot_curves(out: dict[str, Any], path: Path) -> None:
         runs = [h for k, h in out["curves"].items() if k.startswith(f"{algo}_seed")]
         if not runs:
             continue
+        shift = 0 if algo == "bc" else out["warm_start_frames"]  # RL: expert frames cloned, then its own
+        runs = [[{**p, "frames": p["frames"] + shift} for p in h] for h in runs]
         for h in runs:
             ax.plot([p["frames"] for p in h], [p["driving_score"] for p in h], color=c, alpha=0.35, lw=1)
         n = min(len(h) for h in runs)
-        if n:
+        if n == 1:  # one point per run (BC: its final clone)
+            fr = np.array([h[-1]["frames"] for h in runs])
+            ds = np.array([h[-1]["driving_score"] for h in runs])
+            ax.errorbar(fr.mean(), ds.mean(), yerr=ds.std(), fmt="o", color=c, capsize=4,
+                        label=f"{algo} (mean of {len(runs)}, at its expert frames)")
+        elif n:
             fr = np.array([p["frames"] for p in runs[0][:n]])
             ds = np.array([[p["driving_score"] for p in h[:n]] for h in runs])
             ax.plot(fr, ds.mean(0), color=c, lw=2.5, label=f"{algo} (mean of {len(runs)})")
             ax.fill_between(fr, ds.mean(0) - ds.std(0), ds.mean(0) + ds.std(0), color=c, alpha=0.12)
-    ax.set_xlabel("environment frames (RL: own frames after the warm start)")
+    ax.set_xlabel("environment frames (expert frames cloned + own frames)")
     ax.set_ylabel("validation DS")
     ax.set_title(f"{out['task']}: validation driving score during training")
     ax.set_ylim(0, 105)
