@@ -163,3 +163,7 @@ def test_results_table_from_two_checkpoints(data_dir, tmp_path):
              "val_windows": 1} for s in (0, 1)]
     md = results_markdown(res, info, "cmd")
     assert "| car following |" in md and "## Targets" in md and "joint_minFDE_6 at least 40%" in md
+    from agents.world_model.evaluate import compare_speed
+
+    sp = compare_speed(cks, load_dataset(data_dir / "cf"), batch=8, repeats=3)
+    assert set(sp) == {"s0", "s1"} and all(v["median_thread_ms"] > 0 and v["batch"] == 8 for v in sp.values())

@@ -67,6 +67,18 @@ def _plot(a: argparse.Namespace) -> int:
     return 0
 
 
+def _speed(a: argparse.Namespace) -> int:
+    from agents.data.store import load_dataset
+    from agents.world_model.evaluate import compare_speed
+    from unicve_sim.io import atomic_write_json
+
+    res = compare_speed(a.checkpoint, load_dataset(a.data), batch=a.batch, repeats=a.repeats)
+    if a.json:
+        atomic_write_json(a.json, res)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
 def _experiments(a: argparse.Namespace) -> int:
     from agents.world_model.experiments import render_results, run_experiments
 
@@ -123,6 +135,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="directory for the PNGs")
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_plot)
+    v = sub.add_parser("speed", help="predict() time of checkpoints on one thread, interleaved on the same batch")
+    v.add_argument("--checkpoint", nargs="+", required=True)
+    v.add_argument("--data", nargs="+", required=True, help="dataset directories to draw the scenes from")
+    v.add_argument("--batch", type=int, default=64)
+    v.add_argument("--repeats", type=int, default=200)
+    v.add_argument("--json")
+    v.set_defaults(func=_speed)
     x = sub.add_parser("experiments", help="train 3 seeds, evaluate on the test directories, write results.md")
     x.add_argument("--data-root", required=True, help="the folder agents/data/collect_suite.sh wrote (train/, test/)")
     x.add_argument("--out", required=True)

@@ -126,6 +126,36 @@ def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batc
             "parameters": int(sum(p.numel() for p in model.parameters()))}
 
 
+def compare_speed(checkpoints: Sequence[str | os.PathLike], ds: Dataset, batch: int = 64, repeats: int = 200) -> dict:
+    """``predict`` times of several checkpoints on the same batch, interleaved call by call on one thread,
+    so that a shared machine's load falls on all of them alike (median and 10th percentile, ms)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        loaded = [(Path(c).stem, *load_checkpoint(c)) for c in checkpoints]
+        rows = window_starts(ds.transitions, 1)
+        rows = rows[torch.linspace(0, len(rows) - 1, batch).long()]
+        wall: dict[str, list[float]] = {n: [] for n, _, _ in loaded}
+        cpu: dict[str, list[float]] = {n: [] for n, _, _ in loaded}
+        batches = {n: gather_windows(ds.transitions, ds.map, rows, WindowConfig(**ck["window_config"])) for n, _, ck in loaded}
+        with torch.inference_mode():
+            for n, m, _ in loaded:
+                for _ in range(10):
+                    m.predict(batches[n], True)
+            for _ in range(repeats):
+                for n, m, _ in loaded:
+                    t, c = time.perf_counter(), time.thread_time()
+                    m.predict(batches[n], True)
+                    wall[n].append(time.perf_counter() - t)
+                    cpu[n].append(time.thread_time() - c)
+    finally:
+        torch.set_num_threads(threads)
+    return {n: {"parameters": int(sum(p.numel() for p in m.parameters())), "model_config": ck["model_config"],
+                "median_ms": 1e3 * float(np.median(wall[n])), "p10_ms": 1e3 * float(np.percentile(wall[n], 10)),
+                "median_thread_ms": 1e3 * float(np.median(cpu[n])), "batch": batch, "modes": int(m.config.modes)}
+            for n, m, ck in loaded}
+
+
 def plan_sensitivity(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, stride: int = 2,
                      batch_size: int = 256) -> dict:
     """How much the others' predicted futures move when the bus's plan changes from its recorded future
