@@ -222,7 +222,7 @@ class ActorNet(nn.Module):
         super().__init__()
         self.encoder = ObservationEncoder(config)
         self.head = mlp(config.hidden, config.hidden, 6)
-        self.split = NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-3)
+        self.split = NormalParamExtractor(scale_mapping="biased_softplus_0.1", scale_lb=1e-3)
 
     def forward(self, *obs):
         return self.split(self.head(self.encoder(*obs)))

@@ -52,6 +52,9 @@ class TrainConfig:
     bc_data: tuple[str, ...] = ()
     bc_steps: int = 0
     critic_warmup_updates: int = 500  # after a BC warm start: train the critics alone first
+    # after a BC warm start, the actor's loss is TD3+BC's: bc_lambda x SAC loss / |Q| + MSE to the expert's
+    # actions on a batch of the warm-start data (0: plain SAC actor loss)
+    bc_lambda: float = 2.5
     # bookkeeping
     eval_every: int = 5_000
     eval_seeds: tuple[int, ...] = VALIDATION_SEEDS
@@ -72,7 +75,8 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")
         for name, lo, hi in (("updates_per_frame", 0.0, 64.0), ("lr", 0.0, 1.0), ("gamma", 0.0, 1.0),
-                             ("tau", 0.0, 1.0), ("alpha_init", 0.0, 100.0), ("blend", 0.0, 1.0)):
+                             ("tau", 0.0, 1.0), ("alpha_init", 0.0, 100.0), ("blend", 0.0, 1.0),
+                             ("bc_lambda", 0.0, 1e6)):
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
             if not ok or (name in ("lr", "alpha_init", "tau") and v == 0):

@@ -138,6 +138,10 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="runs trained at once")
     p.add_argument("--world-model", default=None, help="JTPWM checkpoint for UniCVE (default: the shipped one)")
     p.add_argument("--blend", type=float, default=TrainConfig().blend, help="UniCVE's weight of Q_w")
+    p.add_argument("--bc-lambda", type=float, default=TrainConfig().bc_lambda,
+                   help="TD3+BC weight of the SAC actor loss after the warm start (SAC and UniCVE alike)")
+    p.add_argument("--critic-warmup", type=int, default=TrainConfig().critic_warmup_updates,
+                   help="updates of the critics alone after the warm start")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     a.out.mkdir(parents=True, exist_ok=True)
@@ -157,7 +161,7 @@ def main(argv=None) -> int:
             else:
                 cfg = replace(base, algo=algo, frames=own, bc_data=(warm,), bc_steps=a.bc_steps // 2, seed=seed,
                               init_random_frames=0, world_model=a.world_model if algo == "unicve" else None,
-                              blend=a.blend)
+                              blend=a.blend, bc_lambda=a.bc_lambda, critic_warmup_updates=a.critic_warmup)
             jobs[(algo, seed)] = (cfg, a.out / "runs" / f"{algo}_seed{seed}")
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         futures = {k: pool.submit(run_one, cfg, path) for k, (cfg, path) in jobs.items()}

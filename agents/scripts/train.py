@@ -23,7 +23,7 @@ from typing import Any
 import torch
 
 from agents.scripts.config import ALGOS, TrainConfig
-from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_step, env_kwargs, load_checkpoint,
+from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, load_checkpoint,
                                   make_loss, make_networks, make_optimisers, make_train_env, policy_payload,
                                   rng_state, save_checkpoint, set_rng_state)
 
@@ -150,12 +150,16 @@ class Trainer:
             self.rb.loads(saved_buffer)
 
     # -- phases -------------------------------------------------------------------------------------------
+    def load_expert_data(self) -> None:
+        self._bc = bc_dataset(self.cfg.bc_data, self.cfg.network.in_keys())
+        self._bc_gen = torch.Generator().manual_seed(self.cfg.seed + 1)
+
     def behaviour_cloning(self) -> None:
         cfg = self.cfg
         steps = cfg.frames if cfg.algo == "bc" else cfg.bc_steps
         if self.bc_done >= steps:
             return
-        data = bc_dataset(cfg.bc_data, cfg.network.in_keys())
+        data = self._bc
         gen = torch.Generator().manual_seed(cfg.seed)
         from tqdm import tqdm
 
@@ -235,8 +239,15 @@ class Trainer:
         out = self.loss(batch)
         # SACLoss detaches the critic in the actor's loss and the actor in the critic's: one backward
         # a cloned actor waits for the critics to learn its values before they move it
-        warm = self.cfg.bc_steps > 0 and self.updates < self.cfg.critic_warmup_updates
-        total = out["loss_qvalue"] if warm else out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]
+        cfg = self.cfg
+        warm = cfg.bc_steps > 0 and self.updates < cfg.critic_warmup_updates
+        actor_loss = out["loss_actor"]
+        bc_mse = None
+        if cfg.bc_steps > 0 and cfg.bc_lambda > 0:  # TD3+BC: stay near the expert where the critic is unsure
+            idx = torch.randint(len(self._bc), (cfg.batch_size,), generator=self._bc_gen)
+            bc_mse = bc_loss(self.actor, self._bc[idx])
+            actor_loss = cfg.bc_lambda * actor_loss / actor_loss.detach().abs().clamp(min=1.0) + bc_mse
+        total = out["loss_qvalue"] if warm else out["loss_qvalue"] + actor_loss + out["loss_alpha"]
         for opt in self.opt.values():
             opt.zero_grad()
         total.backward()
@@ -246,6 +257,8 @@ class Trainer:
         self.updater.step()
         self.updates += 1
         m = {k: float(v.detach()) for k, v in out.items() if v.numel() == 1}
+        if bc_mse is not None:
+            m["actor_bc_mse"] = float(bc_mse.detach())
         q_w = getattr(self.loss, "last_q_w", None)
         if q_w is not None:
             m["q_w_mean"] = float(q_w.mean())
@@ -294,6 +307,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     if resume and (out / CHECKPOINT).exists():
         tr.restore()
     if cfg.bc_data:
+        tr.load_expert_data()
         tr.behaviour_cloning()
     if cfg.algo != "bc":
         tr.reinforcement()
@@ -331,6 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world-model", default=None, help="JTPWM checkpoint (default: the shipped one)")
     p.add_argument("--bc-data", nargs="*", default=[], help="expert datasets (unicve-sim data collect)")
     p.add_argument("--bc-steps", type=int, default=d.bc_steps, help="behaviour-cloning warm-start steps")
+    p.add_argument("--bc-lambda", type=float, default=d.bc_lambda,
+                   help="after a warm start: TD3+BC weight of the SAC actor loss against the expert MSE")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="replay sample size")
     p.add_argument("--updates-per-frame", type=float, default=d.updates_per_frame, help="update-to-data ratio")
     p.add_argument("--frames-per-batch", type=int, default=d.frames_per_batch, help="collector batch")
@@ -352,7 +368,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
     return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
                        workers=a.workers, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
-                       world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps,
+                       world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
                        frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,
                        gamma=a.gamma, eval_every=a.eval_every, checkpoint_every=a.checkpoint_every,

@@ -86,13 +86,18 @@ def bc_dataset(paths: tuple[str, ...], keys: list[str]) -> TensorDict:
     return out
 
 
-def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
-    """One behaviour-cloning step: the actor's deterministic action regressed on the expert's."""
+def bc_loss(actor, batch: TensorDict) -> torch.Tensor:
+    """MSE between the actor's deterministic action and the expert's on a batch of recorded data."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         pred = actor(batch.exclude("expert_action").clone(False))["action"]
-    loss = torch.nn.functional.mse_loss(pred, batch["expert_action"])
+    return torch.nn.functional.mse_loss(pred, batch["expert_action"])
+
+
+def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
+    """One behaviour-cloning step: the actor's deterministic action regressed on the expert's."""
+    loss = bc_loss(actor, batch)
     opt.zero_grad()
     loss.backward()
     opt.step()
@@ -150,6 +155,6 @@ def load_policy(path: str | Path):
     return actor, payload
 
 
-__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_step", "env_kwargs", "load_checkpoint", "load_policy",
+__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "load_checkpoint", "load_policy",
            "make_loss", "make_networks", "make_optimisers", "make_train_env", "policy_payload", "rng_state",
            "save_checkpoint", "set_rng_state"]
