@@ -66,12 +66,18 @@ class GroundTruthIntention:
             d.append(person["d"])
             pick.append(float(person["intends_to_board"] and person["requesting"]))
             yld.append(0.0)
-        for ped in gt.get("crosswalk", {}).get("pedestrians", ()):
+        cw = gt.get("crosswalk", {})
+        half = float(cw.get("path_half_width_m", 0.0))
+        for ped in cw.get("pedestrians", ()):
             names.append(ped["name"])
             s.append(ped["s"])
             d.append(ped["d"])
             pick.append(0.0)
-            yld.append(float((ped["waving"] and (ped["on_crosswalk"] or ped["at_kerb"])) or ped["on_crosswalk"]))
+            # the crosswalk monitor's conflict: a wave on the crosswalk or at its kerb, or someone on the
+            # crosswalk in the bus's path (one crossing the far lanes asks nothing of the bus)
+            in_path = abs(ped["d"] - task.world.route_d) <= half
+            yld.append(float((ped["waving"] and (ped["on_crosswalk"] or ped["at_kerb"]))
+                             or (ped["on_crosswalk"] and in_path)))
         if not names:
             return IntentionEstimate.empty()
         return IntentionEstimate(tuple(names), np.array(s), np.array(d), np.array(pick), np.array(yld))

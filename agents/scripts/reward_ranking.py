@@ -113,6 +113,8 @@ def main(argv=None) -> int:
                    help="where r_h reads pedestrian intentions from")
     p.add_argument("--workers", type=int, default=2, help="processes (one task each at a time)")
     p.add_argument("--json", type=Path, required=True, help="per-episode rows and the summary")
+    p.add_argument("--combine", type=Path, nargs="*", default=[],
+                   help="earlier --json files whose episodes fill the tasks this run does not drive")
     p.add_argument("--md", type=Path, default=None, help="the tables in markdown")
     a = p.parse_args(argv)
     if a.seeds < 1 or a.workers < 1:
@@ -127,6 +129,11 @@ def main(argv=None) -> int:
         for t in a.tasks:
             rows.extend(futures[t].result())
             print(f"{t}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    for path in a.combine:  # tasks driven again here replace the earlier rows
+        rows.extend(r for r in json.loads(path.read_text())["episodes"] if r["task"] not in a.tasks)
+    order = {t: i for i, t in enumerate(TASKS)}
+    rows.sort(key=lambda r: (order.get(r["task"], len(order)), DRIVERS.index(r["driver"]) if r["driver"] in DRIVERS
+                             else len(DRIVERS), r["seed"]))
     summary = summarise(rows)
     out = {"seeds": seeds, "intention": a.intention, "wall_s": time.perf_counter() - t0, "summary": summary,
            "episodes": rows}
