@@ -26,7 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from agents.rl.episode import DrivingEpisode, EpisodeConfig
+from agents.rl.episode import DrivingEpisode, EpisodeConfig, observation_bounds
 from agents.rl.intention import INTENTION_SOURCES, make_intention
 from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
@@ -34,8 +34,6 @@ from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
 #: rows of the ``pedestrian_intent`` observation, and how far a pedestrian may be to fill one
 INTENT_ROWS = 4
 INTENT_RANGE_M = 40.0
-#: observables whose values the tasks keep in [0, 1]
-_UNIT_RANGE = ("bev",)
 
 
 def action_spec() -> Bounded:
@@ -68,13 +66,11 @@ def intention_rows(task, est) -> torch.Tensor:
 
 def _obs_spec(dm_spec) -> Bounded | Unbounded:
     shape = torch.Size(dm_spec.shape)
-    if hasattr(dm_spec, "minimum") and hasattr(dm_spec, "maximum"):
-        lo = np.broadcast_to(dm_spec.minimum, dm_spec.shape).astype(np.float32)
-        hi = np.broadcast_to(dm_spec.maximum, dm_spec.shape).astype(np.float32)
-        return Bounded(torch.as_tensor(lo), torch.as_tensor(hi), shape=shape, dtype=torch.float32)
-    if dm_spec.name in _UNIT_RANGE:
-        return Bounded(0.0, 1.0, shape=shape, dtype=torch.float32)
-    return Unbounded(shape=shape, dtype=torch.float32)
+    lo, hi = observation_bounds(dm_spec)
+    if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
+        return Unbounded(shape=shape, dtype=torch.float32)
+    return Bounded(torch.as_tensor(np.broadcast_to(lo, shape), dtype=torch.float32),
+                   torch.as_tensor(np.broadcast_to(hi, shape), dtype=torch.float32), shape=shape, dtype=torch.float32)
 
 
 class UnicveEnv(EnvBase):

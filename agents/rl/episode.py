@@ -19,8 +19,20 @@ from unicve_sim.metrics.infractions import InfractionType
 from unicve_sim.road.signals import AMBER, RED
 
 _COLLISIONS = (InfractionType.COLLISION_VEHICLE, InfractionType.COLLISION_STATIC, InfractionType.COLLISION_PEDESTRIAN)
+#: observables whose values the tasks keep in [0, 1] (their dm_env specs carry no bounds)
+UNIT_RANGE = ("bev",)
 #: statuses of the route monitor that end an episode for good (the others are truncations)
 TERMINAL_STATUSES = ("completed", "deviated")
+
+
+def observation_bounds(dm_spec) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """Lower and upper bounds of a dm_env observation spec (unbounded: -inf, inf), for both doors."""
+    if hasattr(dm_spec, "minimum") and hasattr(dm_spec, "maximum"):
+        return (np.broadcast_to(dm_spec.minimum, dm_spec.shape).astype(np.float32),
+                np.broadcast_to(dm_spec.maximum, dm_spec.shape).astype(np.float32))
+    if dm_spec.name in UNIT_RANGE:
+        return 0.0, 1.0
+    return -np.inf, np.inf
 
 
 @dataclass(frozen=True)
@@ -166,4 +178,5 @@ class DrivingEpisode:
             self.env = None
 
 
-__all__ = ["TERMINAL_STATUSES", "DrivingEpisode", "EpisodeConfig", "EpisodeEnd", "StepResult"]
+__all__ = ["TERMINAL_STATUSES", "UNIT_RANGE", "DrivingEpisode", "EpisodeConfig", "EpisodeEnd", "StepResult",
+           "observation_bounds"]

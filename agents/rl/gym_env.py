@@ -15,23 +15,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.rl.episode import DrivingEpisode, EpisodeConfig
+from agents.rl.episode import DrivingEpisode, EpisodeConfig, observation_bounds
 from agents.rl.reward import TERM_NAMES, RewardConfig
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
-
-#: observables whose values the tasks keep in [0, 1]
-UNIT_RANGE = ("bev",)
-
-
-def observation_bounds(dm_spec) -> tuple[np.ndarray | float, np.ndarray | float]:
-    """Lower and upper bounds of a dm_env observation spec (unbounded: -inf, inf)."""
-    if hasattr(dm_spec, "minimum") and hasattr(dm_spec, "maximum"):
-        return (np.broadcast_to(dm_spec.minimum, dm_spec.shape).astype(np.float32),
-                np.broadcast_to(dm_spec.maximum, dm_spec.shape).astype(np.float32))
-    if dm_spec.name in UNIT_RANGE:
-        return 0.0, 1.0
-    return -np.inf, np.inf
-
 
 class UnicveGymEnv(gym.Env):
     """A gymnasium environment over one task (arguments as :class:`DrivingEpisode`)."""
@@ -93,4 +79,4 @@ class UnicveGymEnv(gym.Env):
         self.episode.close()
 
 
-__all__ = ["UNIT_RANGE", "UnicveGymEnv", "observation_bounds"]
+__all__ = ["UnicveGymEnv"]
