@@ -132,7 +132,12 @@ def compare_speed(checkpoints: Sequence[str | os.PathLike], ds: Dataset, batch: 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        loaded = [(Path(c).stem, *load_checkpoint(c)) for c in checkpoints]
+        stems = [Path(c).stem for c in checkpoints]
+        names = [f"{Path(c).parent.name}/{Path(c).stem}" if stems.count(Path(c).stem) > 1 else Path(c).stem
+                 for c in checkpoints]  # same file names from different runs stay apart
+        if len(set(names)) < len(names):
+            raise ValueError(f"the same checkpoint is given twice: {[str(c) for c in checkpoints]}")
+        loaded = [(n, *load_checkpoint(c)) for n, c in zip(names, checkpoints)]
         rows = window_starts(ds.transitions, 1)
         rows = rows[torch.linspace(0, len(rows) - 1, batch).long()]
         wall: dict[str, list[float]] = {n: [] for n, _, _ in loaded}
