@@ -21,7 +21,6 @@ import os
 import time
 from typing import Any
 
-import numpy as np
 
 from bench.harness import machine_info, markdown_table, single_thread_env, target
 
