@@ -40,8 +40,8 @@ class EpisodeConfig:
     """How a training episode ends on top of the leaderboard's rules (timeout, blocked, deviation).
 
     ``stall_s``: truncate after this long below 0.1 m/s with no red or amber signal within
-    ``stall_signal_m`` ahead (a wait nobody asked for; the expert's longest legitimate wait on the route
-    is ~15 s); inf turns it off. ``max_steps``: truncate after this many steps (None: no limit).
+    ``stall_signal_m`` ahead (a wait nobody asked for: a deadlock costs training frames; no expert episode
+    of the reward ranking stalled on the scenario tasks); inf turns it off. ``max_steps``: truncate after this many steps (None: no limit).
     """
 
     end_on_collision: bool = True
