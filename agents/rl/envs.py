@@ -69,8 +69,8 @@ def _obs_spec(dm_spec) -> Bounded | Unbounded:
     lo, hi = observation_bounds(dm_spec)
     if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
         return Unbounded(shape=shape, dtype=torch.float32)
-    return Bounded(torch.as_tensor(np.broadcast_to(lo, shape), dtype=torch.float32),
-                   torch.as_tensor(np.broadcast_to(hi, shape), dtype=torch.float32), shape=shape, dtype=torch.float32)
+    return Bounded(torch.tensor(np.broadcast_to(lo, shape), dtype=torch.float32),
+                   torch.tensor(np.broadcast_to(hi, shape), dtype=torch.float32), shape=shape, dtype=torch.float32)
 
 
 class UnicveEnv(EnvBase):
