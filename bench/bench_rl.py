@@ -9,7 +9,9 @@ say; so the rows cover what a training run of that length sees, not a chosen str
   wrapper's own cost against ``dm_env`` (target <= 10 %);
 * ``torchrl, full reward``: with r_l's expert reference planner (its cost, separately);
 * ``Collector, 1 env`` and ``Collector, ParallelEnv(2)``: frames/s into a torchrl ``Collector`` (target:
-  the pair >= 1.7x one env on two cores); the same with the BEV on.
+  the pair >= 1.7x one env on two cores); the same with the BEV on. ``ParallelEnv(2)`` is
+  ``agents.rl.envs.parallel_env`` (its parent sleeps between polls); torchrl's own, whose parent
+  spin-polls the workers, is the row beside it.
 
 Runs unpinned (two workers need two cores); on a shared machine the ratios are the robust numbers.
 """
@@ -60,15 +62,19 @@ def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], r
     return {"frames": int(td.shape[0]), "wall_s": dt, "frames_per_s": td.shape[0] / dt, "episodes_ended": episodes}
 
 
-def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], workers: int) -> dict[str, Any]:
+def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], workers: int,
+                    yielding: bool = True) -> dict[str, Any]:
     from torchrl.collectors import Collector
     from torchrl.envs import ParallelEnv
 
-    from agents.rl.envs import ObservationDriverPolicy, make_env
+    from agents.rl.envs import ObservationDriverPolicy, make_env, parallel_env
 
     kwargs = {"task": task, "sensors": sensors}
-    env = (ParallelEnv(workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork") if workers > 1
-           else make_env(**kwargs))
+    if workers > 1:
+        env = parallel_env(workers, **kwargs) if yielding else \
+            ParallelEnv(workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork")
+    else:
+        env = make_env(**kwargs)
     env.set_seed(seed)
     batch = 200
     policy = ObservationDriverPolicy("pure_pursuit", workers)
@@ -109,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         {"row": "torchrl rollout, full reward", **_rollout_rate(a.task, frames, a.seed, state, True)},
         {"row": "Collector, 1 env", **_collector_rate(a.task, frames, a.seed, state, 1)},
         {"row": "Collector, ParallelEnv(2)", **_collector_rate(a.task, frames, a.seed, state, 2)},
+        {"row": "Collector, torchrl's spinning ParallelEnv(2)", **_collector_rate(a.task, frames, a.seed, state, 2,
+                                                                                 yielding=False)},
         {"row": "Collector, 1 env, BEV", **_collector_rate(a.task, frames, a.seed, bev, 1)},
         {"row": "Collector, ParallelEnv(2), BEV", **_collector_rate(a.task, frames, a.seed, bev, 2)},
     ]

@@ -142,11 +142,10 @@ def test_bad_seed_and_bad_action_are_clear_errors():
 
 def test_parallel_env_feeds_a_collector():
     from torchrl.collectors import Collector
-    from torchrl.envs import ParallelEnv
 
-    from agents.rl.envs import make_env
+    from agents.rl.envs import parallel_env
 
-    penv = ParallelEnv(2, make_env, create_env_kwargs={"task": "car_following"}, mp_start_method="fork")
+    penv = parallel_env(2, task="car_following")
     try:
         penv.set_seed(3)
         collector = Collector(penv, policy=None, frames_per_batch=40, total_frames=80)

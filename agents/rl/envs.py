@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import time
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -263,10 +265,54 @@ class ObservationDriverPolicy:
         return tensordict
 
 
+def _yielding_parallel_env_class():
+    from torchrl.envs import ParallelEnv
+
+    class YieldingParallelEnv(ParallelEnv):
+        """torchrl's ParallelEnv whose parent process sleeps 50 us between polls of the workers' done
+        flags instead of spinning: on a machine with as many cores as workers (a 2-core laptop, two
+        workers) the spinning parent takes a core from a worker and two workers ran slower than one
+        environment (0.88x); the shared-memory hand-over is kept."""
+
+        POLL_S = 50e-6
+
+        def _wait_for_workers(self, workers_range):
+            if not self._use_buffers:
+                return super()._wait_for_workers(workers_range)
+            flags, index = self._shm_done_flags, self._worker_indices
+            t0 = time.time()
+            polls = 0
+            while True:
+                if all(flags[index[i]] for i in workers_range):
+                    for i in workers_range:
+                        flags[index[i]] = 0
+                    return
+                time.sleep(self.POLL_S)
+                polls += 1
+                if polls % 2000 == 0:  # about every 0.1 s: the time limit and the workers' health
+                    if time.time() - t0 > self.BATCHED_PIPE_TIMEOUT:
+                        raise RuntimeError(f"workers did not finish within {self.BATCHED_PIPE_TIMEOUT} s "
+                                           f"(BATCHED_PIPE_TIMEOUT)")
+                    for i in workers_range:
+                        if not flags[index[i]] and not self._workers[i].is_alive():
+                            try:
+                                self._shutdown_workers()
+                            finally:
+                                raise RuntimeError(f"Cannot proceed, worker {i} dead.")
+
+    return YieldingParallelEnv
+
+
+def parallel_env(workers: int, **env_kwargs: Any):
+    """``workers`` environments in subprocesses (``YieldingParallelEnv`` over :func:`make_env`)."""
+    cls = _yielding_parallel_env_class()
+    return cls(workers, make_env, create_env_kwargs=env_kwargs, mp_start_method="fork")
+
+
 def make_env(task: str = "bus_route", seed: int = 0, **kwargs: Any) -> UnicveEnv:
     """``UnicveEnv`` with ``torch.set_num_threads(1)`` (one simulator per core: threads only contend)."""
     torch.set_num_threads(1)
     return UnicveEnv(task, seed=seed, **kwargs)
 
 
-__all__ = ["DriverPolicy", "EpisodeConfig", "ObservationDriverPolicy", "UnicveEnv", "make_env"]
+__all__ = ["DriverPolicy", "EpisodeConfig", "ObservationDriverPolicy", "UnicveEnv", "make_env", "parallel_env"]

@@ -29,13 +29,10 @@ def env_kwargs(cfg: TrainConfig, task: str, training: bool = True) -> dict[str, 
 
 def make_train_env(cfg: TrainConfig, task: str, stage: int):
     """One environment, or ``ParallelEnv(workers)``, seeded from the run's seed and the stage."""
-    from torchrl.envs import ParallelEnv
-
-    from agents.rl.envs import make_env
+    from agents.rl.envs import make_env, parallel_env
 
     kwargs = env_kwargs(cfg, task)
-    env = (ParallelEnv(cfg.workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork")
-           if cfg.workers > 1 else make_env(**kwargs))
+    env = parallel_env(cfg.workers, **kwargs) if cfg.workers > 1 else make_env(**kwargs)
     env.set_seed(cfg.seed * TRAIN_SEED_STRIDE + stage * 1000)
     return env
 
