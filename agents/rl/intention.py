@@ -54,7 +54,7 @@ class GroundTruthIntention:
         self.range_m = float(range_m)
 
     def reset(self, env) -> None:
-        pass
+        """Nothing to reset: the scripts hold the intentions."""
 
     def estimate(self, env) -> IntentionEstimate:
         task = env.task
