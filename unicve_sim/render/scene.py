@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from unicve_sim.constants import GROUP_PEDESTRIAN, Semantic, semantic_of_geom_name
+from unicve_sim.sensors.lidar import _raw  # (MjModel, MjData) of a Physics or a pair: one helper for both
 from unicve_sim.skeleton import BONES, JOINT_NAMES
 
 _G = mujoco.mjtGeom
@@ -86,16 +87,6 @@ def import_meshcat():
 
 
 # -- geometry from the MuJoCo model ---------------------------------------------------------------------------
-def _raw(physics) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    if isinstance(physics, tuple) and len(physics) == 2 and isinstance(physics[0], mujoco.MjModel):
-        return physics
-    model = getattr(getattr(physics, "model", None), "ptr", None)
-    data = getattr(getattr(physics, "data", None), "ptr", None)
-    if isinstance(model, mujoco.MjModel) and isinstance(data, mujoco.MjData):
-        return model, data
-    raise ValueError(f"physics must be a dm_control Physics or a (MjModel, MjData) pair, got {physics!r}")
-
-
 def geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
     """The colour MuJoCo draws geom ``g`` with: its material's unless the geom sets its own rgba."""
     rgba = np.asarray(model.geom_rgba[g], np.float32)
