@@ -2,8 +2,8 @@
 
 Later tasks add actors (cars, pedestrians), scenario monitors and observables through the hooks here;
 the physics step, the action check, the world snapshot, the metrics and termination live once, in this
-class. Every task gets: collisions from MuJoCo contacts, red-light (and stop-sign) infractions of the
-bus's front on its route, the interaction profiles (THW to the leader and to the follower in the
+class. Every task gets: collisions from MuJoCo contacts, red-light (the bus's rear crossing on red) and
+stop-sign infractions on its route, scored by CARLA leaderboard 1.0's rules, the interaction profiles (THW to the leader and to the follower in the
 adjacent lane, TTI of crossing actors to the bus's path, distance to the nearest actor), and, when a
 task calls :meth:`DrivingTask.add_traffic` in ``build_scene``, a fleet of NPC vehicles driven by the
 traffic controller from the world snapshot.
@@ -32,6 +32,7 @@ from unicve_sim.metrics import (CollisionTracker, EndingRules, EpisodeRecord, Pr
                                 RouteMonitorConfig, build_actor_table, time_headway)
 from unicve_sim.metrics.contacts import EgoContactWatcher
 from unicve_sim.metrics.red_light import RedLightMonitor
+from unicve_sim.metrics.route_lanes import RouteLanes
 from unicve_sim.road import RED, Route, TownConfig, build_town, signal_plans
 from unicve_sim.road.signals import combine_states
 from unicve_sim.world import ActorSource, WorldState, gather_actors
@@ -71,7 +72,7 @@ class DrivingTaskConfig:
     initial_speed: float = 0.0
     town: TownConfig = field(default_factory=TownConfig)
     ending: EndingRules = field(default_factory=EndingRules)
-    on_route_half_width_m: float = 5.25  # 1.5 lanes: lane changes and bus bays stay on route
+    on_route_half_width_m: float = 5.25  # for rewards and drivers; the score reads the network's lanes
     signal_offset_range_s: tuple[float, float] = (0.0, 0.0)
     record_profiles: bool = True
     sensors: tuple[str, ...] = ()  # any of "lidar", "cameras", "radar", "bev" (or "all")
@@ -112,6 +113,8 @@ class DrivingTask(composer.Task):
         self.signal_groups = self.network.signal_groups
         self._plans = signal_plans()
         self._stop_lines = self.route.stop_lines()
+        # the lanes beside the route, for the score's outside-route-lanes rule (tabulated once)
+        self.route_lanes = RouteLanes.from_route(self.route, config.start_s, self.end_s)
         self.build_scene()
         self.set_timesteps(control_timestep=CONTROL_TIMESTEP, physics_timestep=PHYSICS_TIMESTEP)
         self._world: WorldState | None = None
@@ -199,12 +202,11 @@ class DrivingTask(composer.Task):
         self._collisions = CollisionTracker.from_table(self._actors)
         self._contact_watch = EgoContactWatcher(physics.model, self._ego_geoms, self._actors.actor_of_geom)
         end_xy = self.route.pose_at(self.end_s)[:2]
-        self.monitor = RouteMonitor(self.route_length, end_xy, rules=self.config.ending,
-                                    config=RouteMonitorConfig(on_route_half_width_m=self.config.on_route_half_width_m),
-                                    start_time_s=0.0, name=self.name)
+        self.monitor = RouteMonitor(self.route_length, end_xy, lanes=self.route_lanes, rules=self.config.ending,
+                                    config=RouteMonitorConfig(), start_time_s=0.0, name=self.name)
         self.profiles = ProfileRecorder() if self.config.record_profiles else None
-        self._red_light = RedLightMonitor(self._stop_lines, self.signal_groups,
-                                          corridor_half_width_m=self.config.on_route_half_width_m)
+        self._red_light = RedLightMonitor(self._stop_lines, self.signal_groups, 0.5 * self.bus.spec.length,
+                                          lane_widths={k: ln.width for k, ln in self.network.lanes.items()})
         self._infractions_merged = False
         self._last_action = np.zeros(3)
         self._prev_speed = self.config.initial_speed
@@ -212,9 +214,7 @@ class DrivingTask(composer.Task):
         self._lamps_shown = None  # repaint the lamps for the new episode's first snapshot
         w = self._world = self._snapshot(physics)
         # the t = 0 sample: progress during the first step counts, a stop line crossed in it is seen
-        self.monitor.update(w.time, w.route_s - self.config.start_s, w.route_d, w.ego_speed, w.ego_pose[:2],
-                            CONTROL_TIMESTEP)
-        self._red_light.update(w.time, self.front_s(w), w.route_d, w.ego_speed, w.signal_states, w.ego_pose[:2])
+        self._update_route_monitors(w)
 
     def before_step(self, physics, action, random_state) -> None:
         act = validate_action(action)
@@ -236,14 +236,24 @@ class DrivingTask(composer.Task):
         w = self._snapshot(physics)
         self._world = w
         self._collisions.update(w.time, self._step_contacts, w.ego_pose[:2])
-        self._red_light.update(w.time, self.front_s(w), w.route_d, w.ego_speed, w.signal_states, w.ego_pose[:2])
         self.on_contacts(physics, self._step_contacts)
         self.scenario_monitors(physics, w)
-        if not self.monitor.done:
-            self.monitor.update(w.time, w.route_s - self.config.start_s, w.route_d, w.ego_speed, w.ego_pose[:2],
-                                CONTROL_TIMESTEP)
+        self._update_route_monitors(w)
         if self.profiles is not None:
             self.record_profile(w)
+
+    def _update_route_monitors(self, w: WorldState) -> None:
+        """Red lights and the route monitor from the bus's centre (CARLA's vehicle location), which sits
+        ``centre_offset`` ahead of the pose's reference point (the rear axle) along the heading."""
+        spec = self.bus.spec
+        off = 0.5 * (spec.wheelbase + spec.front_overhang - spec.rear_overhang)
+        c, sn = math.cos(w.heading_error), math.sin(w.heading_error)
+        s_c, d_c = w.route_s + off * c, w.route_d + off * sn
+        x, y, yaw = w.ego_pose
+        xy_c = (x + off * math.cos(yaw), y + off * math.sin(yaw))
+        self._red_light.update(w.time, s_c, d_c, w.heading_error, w.ego_speed, w.signal_states, xy_c)
+        if not self.monitor.done:
+            self.monitor.update(w.time, s_c - self.config.start_s, d_c, w.ego_speed, xy_c, CONTROL_TIMESTEP)
 
     def on_contacts(self, physics, actor_ids: set[int]) -> None:
         """React to contacts this step (e.g. a pedestrian goes limp); collisions are already counted."""

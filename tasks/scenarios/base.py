@@ -226,11 +226,13 @@ class ScenarioTask(DrivingTask):
         return type(rec)(rec.result, rec.infractions, rec.profiles, meta)
 
     def scenario_scores(self, rec) -> dict[str, dict[str, Any]]:
-        """RC and DS of each scenario's stretch: the route completion credited inside its span and the
-        penalty of the infractions that happened there (LB1.0 and extended)."""
+        """RC and DS of each scenario's stretch: the route completion inside its span and the penalty of
+        the infractions that happened there (LB1.0 and extended) times the span's outside-route-lanes
+        factor (the part of the span's advance made outside the route lanes)."""
         from unicve_sim.metrics import count_by_type, driving_score, extended_penalty, infraction_penalty
 
         credited = self.monitor.credited_intervals
+        outside = self.monitor.outside_intervals
         start = self.config.start_s
         pos = np.array([inf.position for inf in rec.infractions], float).reshape(-1, 2)
         s_inf = self.route.project(pos).s if len(pos) else np.zeros(0)
@@ -240,9 +242,11 @@ class ScenarioTask(DrivingTask):
             a, b = max(sc.s_start, start), min(sc.s_end, self.end_s)
             covered = sum(max(0.0, min(b, y + start) - max(a, x + start)) for x, y in credited)
             rc = 100.0 * covered / max(b - a, 1e-6)
+            off = sum(max(0.0, min(b, y + start) - max(a, x + start)) for x, y in outside)
+            off_frac = min(off / covered, 1.0) if covered > 0 else 0.0
             inside = [inf for inf, si in zip(rec.infractions, s_inf) if sc.s_start - 15.0 <= si <= sc.s_end + 15.0]
             counts = count_by_type(inside)
-            pen, ext = infraction_penalty(counts), extended_penalty(counts)
+            pen, ext = infraction_penalty(counts, off_frac), extended_penalty(counts, off_frac)
             out[sc.name] = {"route_completion": rc, "infraction_penalty": pen, "driving_score": driving_score(rc, pen),
                             "extended_driving_score": driving_score(rc, ext),
                             "infractions": {t.value: n for t, n in counts.items() if n},

@@ -1,9 +1,11 @@
 """CARLA leaderboard 1.0 scoring: infraction penalty, driving score, per-route result, set summary.
 
-Per route: penalty = prod_i p_i^n_i x (1 - %off/100), DS = RC x penalty. For a set of routes the DS is
-the mean of the per-route DS, which is not mean RC x mean penalty (a route that completes with many
-infractions and one that crashes early with none average differently). Infractions per km divide by
-the distance actually driven along the route, RC/100 x route length.
+Mirrors ``leaderboard/utils/statistics_manager.py`` (branch leaderboard-1.0). Per route
+(``compute_route_statistics``): penalty = prod_i p_i^n_i x (1 - outside-lanes fraction), DS = RC x
+penalty. For a set of routes (``compute_global_statistics``): RC, penalty and DS are means over routes
+(the DS is not mean RC x mean penalty), their spread is the sample standard deviation (N - 1; NaN for
+one route), and infractions per km are, per type, the sum over routes of count / km driven on that
+route, km = RC/100 x route length, routes with RC 0 left out (the bus has not moved).
 """
 
 from __future__ import annotations
@@ -17,9 +19,6 @@ from typing import Any
 import numpy as np
 
 from unicve_sim.metrics.infractions import EXTENSION_PENALTY, LB1_PENALTY, InfractionType
-
-#: Distance floor for per-km rates, as the leaderboard does, so a route ended at RC 0 stays finite.
-MIN_KM_DRIVEN = 0.001
 
 
 class RouteStatus(str, enum.Enum):
@@ -67,7 +66,8 @@ def infraction_penalty(counts: Mapping[InfractionType | str, int], off_route_fra
     """Pure LB1.0 penalty: prod p^n over the LB1.0 types x (1 - off-route fraction).
 
     Extension types and events in ``counts`` are ignored here (see :func:`extended_penalty`).
-    ``off_route_fraction`` is distance driven off route / distance driven, in [0, 1].
+    ``off_route_fraction`` is the route length advanced outside the route lanes over the route length
+    advanced (OutsideRouteLanesTest's percentage / 100), in [0, 1].
     """
     c = _check_counts(counts)
     off = _check_fraction("off_route_fraction", off_route_fraction)
@@ -179,8 +179,8 @@ class RouteResult:
 
     @property
     def km_driven(self) -> float:
-        """Distance driven along the route, RC/100 x route length, in km (floored at 1 m)."""
-        return max(self.route_completion / 100.0 * self.route_length_m / 1000.0, MIN_KM_DRIVEN)
+        """Distance driven along the route, RC/100 x route length, in km (0 at RC 0)."""
+        return self.route_completion / 100.0 * self.route_length_m / 1000.0
 
     @property
     def penalised_count(self) -> int:
@@ -189,11 +189,13 @@ class RouteResult:
 
     @property
     def infractions_per_km(self) -> float:
-        """Penalised infractions / (RC/100 x route km)."""
-        return self.penalised_count / self.km_driven
+        """Penalised infractions / (RC/100 x route km); 0 at RC 0 (the leaderboard leaves such routes out)."""
+        km = self.km_driven
+        return self.penalised_count / km if km > 0 else 0.0
 
     def infractions_per_km_by_type(self) -> dict[str, float]:
-        return {t.value: n / self.km_driven for t, n in self.infractions.items()}
+        km = self.km_driven
+        return {t.value: (n / km if km > 0 else 0.0) for t, n in self.infractions.items()}
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -233,11 +235,25 @@ class RouteResult:
         )
 
 
-def summarize(results: Sequence[RouteResult]) -> dict[str, Any]:
-    """Scores of a set of routes, LB1.0 style.
+def _lb1_count(r: RouteResult, t: InfractionType) -> int:
+    """The count the leaderboard files: one outside-route-lanes event per route (it sums the distance)."""
+    if t is InfractionType.OFF_ROUTE:
+        return int(r.off_route_fraction > 0.0)
+    return r.infractions[t]
 
-    ``driving_score`` is the mean of per-route DS. Standard deviations are population (ddof=0).
-    ``infractions_per_km`` is the total penalised count over the total km driven along routes.
+
+def _sample_std(x: np.ndarray) -> float:
+    """compute_global_statistics' spread: sqrt(sum (x - mean)^2 / (N - 1)), NaN for one route."""
+    return float(x.std(ddof=1)) if len(x) > 1 else math.nan
+
+
+def summarize(results: Sequence[RouteResult]) -> dict[str, Any]:
+    """Scores of a set of routes, as ``compute_global_statistics`` of the leaderboard 1.0.
+
+    ``driving_score`` is the mean of per-route DS; ``*_std`` are sample standard deviations (NaN for
+    one route). ``infractions_per_km_by_type[t]`` is the sum over routes of count_t / km of that route
+    (routes at RC 0 left out); ``infractions_per_km`` is the same sum over the penalised types.
+    ``km_driven`` is the total of RC/100 x route length, for reference.
     """
     if len(results) == 0:
         raise ValueError("summarize needs at least one RouteResult, got an empty sequence")
@@ -250,23 +266,24 @@ def summarize(results: Sequence[RouteResult]) -> dict[str, Any]:
     pen = np.array([r.infraction_penalty for r in results])
     km = float(sum(r.km_driven for r in results))
     totals = {t.value: int(sum(r.infractions[t] for r in results)) for t in InfractionType}
-    penalised = sum(n for t, n in totals.items() if not InfractionType(t).is_event)
+    per_km = {t.value: float(sum(_lb1_count(r, t) / r.km_driven for r in results if r.route_completion > 0))
+              for t in InfractionType}
     statuses: dict[str, int] = {}
     for r in results:
         statuses[r.status.value] = statuses.get(r.status.value, 0) + 1
     return {
         "n_routes": len(results),
         "driving_score": float(ds.mean()),
-        "driving_score_std": float(ds.std()),
+        "driving_score_std": _sample_std(ds),
         "extended_driving_score": float(eds.mean()),
-        "extended_driving_score_std": float(eds.std()),
+        "extended_driving_score_std": _sample_std(eds),
         "route_completion": float(rc.mean()),
-        "route_completion_std": float(rc.std()),
+        "route_completion_std": _sample_std(rc),
         "infraction_penalty": float(pen.mean()),
-        "infraction_penalty_std": float(pen.std()),
+        "infraction_penalty_std": _sample_std(pen),
         "km_driven": km,
         "infractions": totals,
-        "infractions_per_km": penalised / km,
-        "infractions_per_km_by_type": {t: n / km for t, n in totals.items()},
+        "infractions_per_km": float(sum(v for t, v in per_km.items() if not InfractionType(t).is_event)),
+        "infractions_per_km_by_type": per_km,
         "statuses": statuses,
     }

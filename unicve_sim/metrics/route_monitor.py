@@ -1,16 +1,21 @@
-"""Route completion, off-route distance and the CARLA LB1.0 route-ending rules, fed once a step.
+"""Route completion, outside-route-lanes driving and the route-ending rules, as CARLA leaderboard 1.0.
 
-The task projects the ego onto its route (the road module's Frenet projection) and hands the monitor
-plain numbers: arc length ``s``, lateral offset ``d``, speed, position, step length. The monitor never
-touches MuJoCo, so it is the same for the composer task and the batched training environment.
+The task projects the bus onto its route (the road module's Frenet projection) and hands the monitor
+plain numbers: arc length ``s`` and lateral offset ``d`` of the bus's centre, speed, position, step length.
+The monitor never touches MuJoCo, so it is the same for the composer task and the batched environment.
 
-Route completion counts only route length driven while on route (|d| <= corridor half-width): each
-step whose two samples are both on route credits the stretch [s_prev, s] of the route, capped at
-speed x dt + slack so a projection that jumps (cutting a corner, a route that passes near itself)
-credits no more than the bus can have driven. RC is the covered length of the union of credited
-stretches over the route length, so driving a stretch twice counts once and a detour off route is
-never credited, even after the bus comes back. When the route completes, the last stretch to the end
-is credited, as the leaderboard sets RC to 100 on success.
+Rules, each from ``srunner/scenariomanager/scenarioatomics/atomic_criteria.py`` (branch leaderboard-1.0):
+
+* ``RouteCompletionTest``: RC is the furthest route point passed, whatever the lateral offset; the route
+  is completed (RC 100) when more than 99 % is passed and the bus is within 10 m of the route end. Progress
+  in one step is capped at speed x dt + slack, as CARLA's short window of route points does, so a
+  projection that jumps (a route passing near itself) cannot credit what the bus has not driven.
+* ``OutsideRouteLanesTest``: the route length advanced while the bus's centre is outside the route
+  lanes (see :mod:`unicve_sim.metrics.route_lanes`) over the route length advanced; it is charged once,
+  through the penalty factor (1 - fraction), and never removed from RC.
+* ``InRouteTest``: deviated at ``|d| >= 30 m``, or once the route advanced while ``|d| >= 15 m`` exceeds
+  30 % of the route length.
+* ``ActorSpeedAboveThresholdTest`` (blocked: below 0.1 m/s for more than 180 s) and the route timeout.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from unicve_sim.metrics.driving_score import RouteResult, RouteStatus
 from unicve_sim.metrics.infractions import Infraction, InfractionType, count_by_type
+from unicve_sim.metrics.route_lanes import RouteLanes
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
@@ -40,16 +46,25 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> None:
 class EndingRules:
     """When a route ends (LB1.0 defaults). Short test tasks override the times and distances."""
 
-    max_deviation_m: float = 30.0  # |d| beyond this: 'deviated'
+    max_deviation_m: float = 30.0  # InRouteTest offroad_max: |d| at least this: 'deviated'
+    safe_deviation_m: float | None = None  # offroad_min (None: half of max_deviation_m) ...
+    max_unsafe_fraction: float = 0.30  # ... route advanced at |d| >= it over this fraction: 'deviated'
     blocked_speed_mps: float = 0.1  # below this speed ...
-    blocked_time_s: float = 180.0  # ... for this long: 'blocked'
+    blocked_time_s: float = 180.0  # ... for longer than this: 'blocked'
     timeout_s_per_m: float = 0.8  # time budget: this x route length ...
     timeout_margin_s: float = 5.0  # ... plus this: 'timeout'
-    completion_fraction: float = 0.99  # furthest on-route progress at least this fraction ...
-    completion_radius_m: float = 10.0  # ... and within this distance of the route end: 'completed'
+    completion_fraction: float = 0.99  # furthest progress above this fraction ...
+    completion_radius_m: float = 10.0  # ... and closer than this to the route end: 'completed'
 
     def __post_init__(self) -> None:
         _positive("max_deviation_m", self.max_deviation_m)
+        if self.safe_deviation_m is not None:
+            _positive("safe_deviation_m", self.safe_deviation_m)
+            if self.safe_deviation_m > self.max_deviation_m:
+                raise ValueError(f"safe_deviation_m {self.safe_deviation_m!r} exceeds max_deviation_m "
+                                 f"{self.max_deviation_m!r}")
+        if not (0.0 < float(self.max_unsafe_fraction) <= 1.0):
+            raise ValueError(f"max_unsafe_fraction must be in (0, 1], got {self.max_unsafe_fraction!r}")
         _positive("blocked_speed_mps", self.blocked_speed_mps)
         _positive("blocked_time_s", self.blocked_time_s)
         _positive("timeout_s_per_m", self.timeout_s_per_m)
@@ -58,6 +73,10 @@ class EndingRules:
         if not (0.0 < float(self.completion_fraction) <= 1.0):
             raise ValueError(f"completion_fraction must be in (0, 1], got {self.completion_fraction!r}")
 
+    @property
+    def safe_deviation(self) -> float:
+        return 0.5 * self.max_deviation_m if self.safe_deviation_m is None else float(self.safe_deviation_m)
+
     def timeout_s(self, route_length_m: float) -> float:
         _positive("route_length_m", route_length_m)
         return self.timeout_s_per_m * float(route_length_m) + self.timeout_margin_s
@@ -65,13 +84,11 @@ class EndingRules:
 
 @dataclass(frozen=True)
 class RouteMonitorConfig:
-    """How on-route driving is told apart from off-route driving."""
+    """How far one step may advance the route's progress."""
 
-    on_route_half_width_m: float = 3.5  # |d| <= this counts as on route
-    progress_slack_m: float = 0.5  # per-step credit may exceed speed x dt by this much
+    progress_slack_m: float = 0.5  # per-step progress may exceed speed x dt by this much
 
     def __post_init__(self) -> None:
-        _positive("on_route_half_width_m", self.on_route_half_width_m)
         _positive("progress_slack_m", self.progress_slack_m, allow_zero=True)
 
 
@@ -97,20 +114,17 @@ class _IntervalUnion:
     def length(self) -> float:
         return float(sum(b - a for a, b in zip(self._a, self._b)))
 
-    @property
-    def upper(self) -> float:
-        return self._b[-1] if self._b else 0.0
-
     def intervals(self) -> list[tuple[float, float]]:
         return list(zip(self._a, self._b))
 
 
 class RouteMonitor:
-    """Per-route bookkeeping: progress, off-route distance, infractions, ending rules.
+    """Per-route bookkeeping: progress, outside-lanes distance, infractions, ending rules.
 
     Call :meth:`update` once per control step after physics; read :attr:`done` / :attr:`status`.
     Infractions found by other monitors (collisions, red lights, yielding) are added with
-    :meth:`record_infraction` or :meth:`add_infractions`; they never end the route.
+    :meth:`record_infraction` or :meth:`add_infractions`; they never end the route. Without ``lanes``
+    nothing is outside the route lanes (a test track with no road network).
     """
 
     def __init__(
@@ -118,6 +132,7 @@ class RouteMonitor:
         route_length_m: float,
         route_end_xy: Iterable[float],
         *,
+        lanes: RouteLanes | None = None,
         rules: EndingRules = EndingRules(),
         config: RouteMonitorConfig = RouteMonitorConfig(),
         start_time_s: float = 0.0,
@@ -132,6 +147,7 @@ class RouteMonitor:
             raise ValueError(f"start_time_s must be finite, got {start_time_s!r}")
         self.route_length_m = float(route_length_m)
         self.route_end_xy = end
+        self.lanes = lanes
         self.rules = rules
         self.config = config
         self.start_time_s = float(start_time_s)
@@ -139,14 +155,19 @@ class RouteMonitor:
         self.extension_coefficients = dict(extension_coefficients or {})
         self.name = name
 
-        self._credited = _IntervalUnion()
+        self._progress = 0.0  # furthest route point passed (m)
+        self._completed_to_end = False
+        self._outside = _IntervalUnion()  # route stretches advanced while outside the route lanes
+        self._outside_m = 0.0
+        self._unsafe_m = 0.0  # route advanced while |d| >= the safe deviation (InRouteTest)
+        self._in_safe_route = True
+        self._off_lanes = False
         self._infractions: list[Infraction] = []
         self._status = RouteStatus.RUNNING
         self._time = self.start_time_s
-        self._prev: tuple[float, float, bool] | None = None  # (s, speed, on_route) of last sample
+        self._prev_speed: float | None = None
         self._xy: np.ndarray | None = None
         self._driven = 0.0
-        self._driven_off = 0.0
         self._slow_since: float | None = None
         self._n_updates = 0
 
@@ -160,7 +181,7 @@ class RouteMonitor:
         xy: Iterable[float],
         dt: float,
     ) -> RouteStatus:
-        """Take one step's sample; returns the status after it (RUNNING while the route goes on)."""
+        """Take one step's sample of the bus's centre; returns the status after it (RUNNING while on)."""
         if self.done:
             raise RuntimeError(
                 f"route already ended with status {self._status.value!r}; update() not allowed"
@@ -178,36 +199,44 @@ class RouteMonitor:
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise ValueError(f"xy must be a finite (x, y), got {xy!r}")
         speed = abs(v)
-        on_route = abs(d) <= self.config.on_route_half_width_m
+        r = self.rules
 
-        # distance driven and its off-route part
+        # outside the route lanes (OutsideRouteLanesTest), judged before this step's advance is booked
+        if self.lanes is not None:
+            outside, wrong = self.lanes.classify(s, d)
+            off = outside or wrong
+        else:
+            off = outside = wrong = False
+        if off and not self._off_lanes:
+            self.record_infraction(InfractionType.OFF_ROUTE, t, p, details={
+                "lateral_offset_m": d, "s_along_route": s, "outside_lanes": outside, "wrong_lane": wrong})
+        self._off_lanes = off
+        # InRouteTest's safe band is updated only while within the deviation limit
+        if abs(d) < r.max_deviation_m:
+            self._in_safe_route = abs(d) < r.safe_deviation
+
+        # progress: the furthest route point passed, at most what the bus can have driven this step
         if self._xy is not None:
-            step_dist = float(np.hypot(*(p - self._xy)))
-            self._driven += step_dist
-            if not on_route:
-                self._driven_off += step_dist
-        if self._prev is not None:
-            s0, v0, on0 = self._prev
-            if on0 and on_route and s > s0:
-                cap = max(speed, v0) * step + self.config.progress_slack_m
-                a = min(max(s0, 0.0), self.route_length_m)
-                b = min(max(min(s, s0 + cap), 0.0), self.route_length_m)
-                self._credited.add(a, b)
-            elif on0 and not on_route:
-                self.record_infraction(
-                    InfractionType.OFF_ROUTE, t, p, details={"lateral_offset_m": d, "s_along_route": s}
-                )
-        elif not on_route:
-            self.record_infraction(
-                InfractionType.OFF_ROUTE, t, p, details={"lateral_offset_m": d, "s_along_route": s}
-            )
-        self._prev = (s, speed, on_route)
+            self._driven += float(np.hypot(*(p - self._xy)))
+        if self._prev_speed is None:
+            new = 0.0  # the first sample is the start: nothing passed yet
+        else:
+            cap = max(speed, self._prev_speed) * step + self.config.progress_slack_m
+            new = min(min(max(s, 0.0), self.route_length_m), self._progress + cap)
+        if new > self._progress:
+            advance = new - self._progress
+            if off:
+                self._outside.add(self._progress, new)
+                self._outside_m += advance
+            if not self._in_safe_route:
+                self._unsafe_m += advance
+            self._progress = new
+        self._prev_speed = speed
         self._xy = p
         self._time = t
         self._n_updates += 1
 
         # ending rules, the most favourable first
-        r = self.rules
         elapsed = t - self.start_time_s
         dist_to_end = float(np.hypot(*(p - self.route_end_xy)))
         if speed < r.blocked_speed_mps:
@@ -215,15 +244,15 @@ class RouteMonitor:
                 self._slow_since = t
         else:
             self._slow_since = None
-        if (
-            self._credited.upper >= r.completion_fraction * self.route_length_m
-            and dist_to_end <= r.completion_radius_m
-        ):
-            self._credited.add(self._credited.upper, self.route_length_m)
+        if self._progress > r.completion_fraction * self.route_length_m and dist_to_end < r.completion_radius_m:
+            self._completed_to_end = True
             self._status = RouteStatus.COMPLETED
-        elif abs(d) > r.max_deviation_m:
+        elif abs(d) >= r.max_deviation_m:
             self._end(RouteStatus.DEVIATED, InfractionType.ROUTE_DEVIATION, t, p, {"lateral_offset_m": d})
-        elif self._slow_since is not None and t - self._slow_since >= r.blocked_time_s:
+        elif self._unsafe_m > r.max_unsafe_fraction * self.route_length_m:
+            self._end(RouteStatus.DEVIATED, InfractionType.ROUTE_DEVIATION, t, p,
+                      {"lateral_offset_m": d, "unsafe_route_m": self._unsafe_m})
+        elif self._slow_since is not None and t - self._slow_since > r.blocked_time_s:
             self._end(
                 RouteStatus.BLOCKED,
                 InfractionType.VEHICLE_BLOCKED,
@@ -284,17 +313,25 @@ class RouteMonitor:
 
     @property
     def route_completion(self) -> float:
-        """Percent of the route length driven while on route."""
-        return 100.0 * min(self._credited.length / self.route_length_m, 1.0)
+        """Percent of the route passed (100 once completed), RouteCompletionTest."""
+        if self._completed_to_end:
+            return 100.0
+        return 100.0 * min(self._progress / self.route_length_m, 1.0)
 
     @property
     def max_progress_m(self) -> float:
-        """Furthest route arc length reached by on-route driving."""
-        return self._credited.upper
+        """Furthest route arc length passed."""
+        return self.route_length_m if self._completed_to_end else self._progress
 
     @property
     def credited_intervals(self) -> list[tuple[float, float]]:
-        return self._credited.intervals()
+        """The route stretch that counts for RC, as one interval ``[(0, progress)]``."""
+        return [(0.0, self.max_progress_m)] if self.max_progress_m > 0 else []
+
+    @property
+    def outside_intervals(self) -> list[tuple[float, float]]:
+        """Route stretches advanced while outside the route lanes."""
+        return self._outside.intervals()
 
     @property
     def distance_driven_m(self) -> float:
@@ -302,11 +339,13 @@ class RouteMonitor:
 
     @property
     def off_route_distance_m(self) -> float:
-        return self._driven_off
+        """Route length advanced while outside the route lanes (OutsideRouteLanesTest's wrong distance)."""
+        return self._outside_m
 
     @property
     def off_route_fraction(self) -> float:
-        return self._driven_off / self._driven if self._driven > 0.0 else 0.0
+        """Outside-lanes route length over the route length advanced (CARLA's percentage / 100)."""
+        return min(self._outside_m / self._progress, 1.0) if self._progress > 0.0 else 0.0
 
     @property
     def elapsed_s(self) -> float:
@@ -314,7 +353,8 @@ class RouteMonitor:
 
     @property
     def on_route(self) -> bool:
-        return bool(self._prev[2]) if self._prev is not None else False
+        """Inside the route lanes at the last sample."""
+        return self._n_updates > 0 and not self._off_lanes
 
     @property
     def infractions(self) -> tuple[Infraction, ...]:
@@ -332,5 +372,5 @@ class RouteMonitor:
             distance_driven_m=self._driven,
             extension_coefficients=self.extension_coefficients,
             name=self.name,
-            extras={"max_progress_m": self.max_progress_m, "off_route_distance_m": self._driven_off},
+            extras={"max_progress_m": self.max_progress_m, "off_route_distance_m": self._outside_m},
         )
