@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: install demo test lint bench clean
+.PHONY: install install-distributed demo test lint bench clean
 
 install: $(STAMP)
 
@@ -16,6 +16,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
+
+# the optional Ray backend of `unicve-sim train` (docs/distributed.md)
+install-distributed: install
+	$(BIN)/pip install --quiet -e '.[dev,distributed]'
 
 demo: install
 	$(BIN)/unicve-sim demo --out out/demo
