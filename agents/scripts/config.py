@@ -12,6 +12,9 @@ from typing import Any
 from agents.rl.modules import NetworkConfig
 
 ALGOS = ("unicve", "sac", "bc")
+#: where frames are collected: ``local`` (one environment, or ``ParallelEnv(workers)`` on this machine) or
+#: ``ray`` (``workers`` remote collectors through torchrl's Ray collector; agents.scripts.ray_backend)
+BACKENDS = ("local", "ray")
 #: seeds the training environments draw from start at seed x TRAIN_SEED_STRIDE; validation and test
 #: seeds lie far above every training seed, so no evaluation episode was ever trained on
 TRAIN_SEED_STRIDE = 10_000
@@ -23,7 +26,9 @@ TEST_SEED_BASE = 1_000_000
 class TrainConfig:
     """Everything a run depends on. ``curriculum``: tasks trained in order, ``frames`` split evenly
     (``task`` alone when empty). ``algo``: ``unicve`` (SAC with the world-model critic target and
-    CTX-HG), ``sac`` (the same networks, ``blend = 0``), ``bc`` (behaviour cloning on ``bc_data``)."""
+    CTX-HG), ``sac`` (the same networks, ``blend = 0``), ``bc`` (behaviour cloning on ``bc_data``).
+    ``workers``: environments of the ``local`` backend's ``ParallelEnv``, or the ``ray`` backend's remote
+    collectors (one environment each; ``frames_per_batch`` is split evenly between them)."""
 
     algo: str = "unicve"
     task: str = "car_following"
@@ -31,6 +36,7 @@ class TrainConfig:
     frames: int = 20_000
     seed: int = 0
     workers: int = 1
+    backend: str = "local"
     frames_per_batch: int = 200
     init_random_frames: int = 1_000
     batch_size: int = 256
@@ -82,6 +88,11 @@ class TrainConfig:
             if not ok or (name in ("lr", "alpha_init", "tau") and v == 0):
                 raise ValueError(f"TrainConfig.{name} must be a number in [{lo}, {hi}] (lr, tau, alpha_init > 0), "
                                  f"got {v!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"TrainConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "ray" and self.frames_per_batch % self.workers:
+            raise ValueError(f"TrainConfig.frames_per_batch = {self.frames_per_batch} must split evenly between "
+                             f"the {self.workers} Ray workers")
         if self.algo == "bc" and not self.bc_data:
             raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
         if self.bc_steps and not self.bc_data:
@@ -135,4 +146,4 @@ class TrainConfig:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
-__all__ = ["ALGOS", "TEST_SEED_BASE", "TRAIN_SEED_STRIDE", "TrainConfig", "VALIDATION_SEEDS"]
+__all__ = ["ALGOS", "BACKENDS", "TEST_SEED_BASE", "TRAIN_SEED_STRIDE", "VALIDATION_SEEDS", "TrainConfig"]

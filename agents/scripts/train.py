@@ -6,7 +6,9 @@ environment (``ParallelEnv`` with ``--workers 2``), a replay buffer on ``LazyMem
 (or :class:`agents.rl.objectives.JTPWMSACLoss`), ``SoftUpdate``, a CSV logger. Every ``checkpoint_every``
 frames it writes ``DIR/checkpoint.pt`` atomically (weights, optimisers, counters, random states and the
 replay buffer beside it) and ``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads);
-``--resume`` continues from the last checkpoint. Validation episodes (seeds ``VALIDATION_SEEDS``, never
+``--resume`` continues from the last checkpoint. ``--backend ray --workers N [--address ADDR]`` collects
+through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`); the learner, logs and
+checkpoints stay in this process and are the same as the local backend's. Validation episodes (seeds ``VALIDATION_SEEDS``, never
 trained on) are driven deterministically every ``eval_every`` frames.
 """
 
@@ -22,10 +24,10 @@ from typing import Any
 
 import torch
 
-from agents.scripts.config import ALGOS, TrainConfig
+from agents.scripts.config import ALGOS, BACKENDS, TrainConfig
 from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, load_checkpoint,
                                   make_loss, make_networks, make_optimisers, make_train_env, policy_payload,
-                                  rng_state, save_checkpoint, set_rng_state)
+                                  rng_state, save_checkpoint, set_rng_state, train_seed)
 
 CHECKPOINT_KIND = "unicve-sim checkpoint"
 
@@ -56,10 +58,21 @@ def evaluate(actor, cfg: TrainConfig, task: str, seeds: tuple[int, ...]) -> dict
     return {k: float(sum(r[k] for r in rows) / len(rows)) for k in rows[0]}
 
 
+def frames_by_worker(shape: torch.Size, kept: int, workers: int) -> list[int]:
+    """How many of the first ``kept`` frames of a batch each worker made: a ``ParallelEnv`` or Ray batch
+    of shape (workers, T) stacks worker ``i``'s frames at index ``i``; a flat (T,) batch is one worker's."""
+    if len(shape) == 1:
+        return [min(kept, shape[0])] + [0] * (workers - 1)
+    if len(shape) != 2 or shape[0] != workers:
+        raise ValueError(f"a batch of shape {tuple(shape)} is not (workers={workers}, frames)")
+    per = shape[1]
+    return [max(0, min(per, kept - i * per)) for i in range(workers)]
+
+
 class Trainer:
     """State of one run (so a checkpoint can restore all of it)."""
 
-    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True):
+    def __init__(self, cfg: TrainConfig, out: Path, progress: bool = True, address: str | None = None):
         from torchrl.data import LazyMemmapStorage, ReplayBuffer
         from torchrl.data.replay_buffers.samplers import RandomSampler
 
@@ -67,7 +80,7 @@ class Trainer:
 
         torch.set_num_threads(1)
         torch.manual_seed(cfg.seed)
-        self.cfg, self.out, self.progress = cfg, out, progress
+        self.cfg, self.out, self.progress, self.address = cfg, out, progress, address
         self.spec = action_spec()
         self.actor, self.qvalue = make_networks(cfg, self.spec)
         self._init_lazy()
@@ -82,6 +95,9 @@ class Trainer:
         self.updates = 0
         self.bc_done = 0
         self.stage = 0
+        self.worker_frames = [0] * cfg.workers  # environment frames each worker (ParallelEnv or Ray) gave
+        self.weight_sync_s: list[float] = []  # this session's per-batch policy pushes to the workers
+        self.cluster: dict[str, Any] = {}
         self.history: list[dict[str, Any]] = []
         from torchrl.record.loggers.csv import CSVLogger
 
@@ -110,7 +126,7 @@ class Trainer:
         return {"kind": CHECKPOINT_KIND, "config": self.cfg.to_dict(), "frames": self.frames,
                 "updates": self.updates, "bc_done": self.bc_done, "stage": self.stage,
                 "loss": self.loss.state_dict(), "opt": {k: o.state_dict() for k, o in self.opt.items()},
-                "bc_opt": self.bc_opt.state_dict(), "rng": rng_state(),
+                "bc_opt": self.bc_opt.state_dict(), "rng": rng_state(), "worker_frames": list(self.worker_frames),
                 "history": json.dumps(self.history),
                 "policy": policy_payload(self.cfg, self.actor, self.frames, self.history[-1] if self.history else {})}
 
@@ -144,6 +160,7 @@ class Trainer:
         self.frames, self.updates = int(ck["frames"]), int(ck["updates"])
         self.bc_done, self.stage = int(ck["bc_done"]), int(ck["stage"])
         self.history = json.loads(ck["history"])
+        self.worker_frames = [int(n) for n in ck.get("worker_frames", [0] * self.cfg.workers)]
         set_rng_state(ck["rng"])
         saved_buffer = self.out / "buffer_saved"
         if saved_buffer.exists():
@@ -181,8 +198,30 @@ class Trainer:
             self.frames = len(data)  # environment frames the clone learned from (the dataset's)
 
     def reinforcement(self) -> None:
+        if self.cfg.backend == "ray":
+            from agents.scripts.ray_backend import ray_runtime
+
+            with ray_runtime(self.address, self.cfg.workers) as self.cluster:
+                self._collect_and_learn()
+        else:
+            self._collect_and_learn()
+
+    def _make_collector(self, task: str, stage: int, total_frames: int, random_frames: int):
+        """(collector, env to close after it or None): the local backend's or the Ray backend's."""
+        cfg = self.cfg
+        if cfg.backend == "ray":
+            from agents.scripts.ray_backend import make_ray_collector
+
+            return make_ray_collector(env_kwargs(cfg, task), self.actor, cfg.workers, cfg.frames_per_batch,
+                                      total_frames, random_frames, train_seed(cfg, stage)), None
         from torchrl.collectors import Collector
         from torchrl.envs.utils import ExplorationType
+
+        env = make_train_env(cfg, task, stage)
+        return Collector(env, policy=self.actor, frames_per_batch=cfg.frames_per_batch, total_frames=total_frames,
+                         init_random_frames=random_frames, exploration_type=ExplorationType.RANDOM), env
+
+    def _collect_and_learn(self) -> None:
         from tqdm import tqdm
 
         cfg = self.cfg
@@ -195,14 +234,14 @@ class Trainer:
             self.stage = min(self.frames // per_stage, len(cfg.tasks) - 1)
             task = cfg.tasks[self.stage]
             stage_end = min((self.stage + 1) * per_stage, cfg.frames)
-            env = make_train_env(cfg, task, self.stage * 100 + self.frames // cfg.frames_per_batch)
             random_left = max(cfg.init_random_frames - self.frames, 0) if cfg.bc_steps == 0 else 0
-            collector = Collector(env, policy=self.actor, frames_per_batch=cfg.frames_per_batch,
-                                  total_frames=stage_end - self.frames, init_random_frames=random_left,
-                                  exploration_type=ExplorationType.RANDOM)
+            collector, env = self._make_collector(task, self.stage * 100 + self.frames // cfg.frames_per_batch,
+                                                  stage_end - self.frames, random_left)
             try:
-                for data in collector:
-                    data = data.reshape(-1)[: stage_end - self.frames]  # the collector rounds up to whole batches
+                for batch in collector:
+                    data = batch.reshape(-1)[: stage_end - self.frames]  # the collector rounds up to whole batches
+                    for i, n in enumerate(frames_by_worker(batch.shape, data.numel(), cfg.workers)):
+                        self.worker_frames[i] += n
                     self.rb.extend(data.cpu())
                     n = data.numel()
                     self.frames += n
@@ -213,7 +252,11 @@ class Trainer:
                         while debt >= 1.0:
                             metrics = self._update()
                             debt -= 1.0
+                    t_sync = time.perf_counter()
                     collector.update_policy_weights_()
+                    if cfg.backend == "ray":  # the local collector runs the learner's own module: nothing moves
+                        self.weight_sync_s.append(time.perf_counter() - t_sync)
+                        self.logger.log_scalar("collect/weight_sync_s", self.weight_sync_s[-1], step=self.frames)
                     self.logger.log_scalar("train/reward_per_frame", float(data["next", "reward"].mean()),
                                            step=self.frames)
                     for k, v in metrics.items():
@@ -230,9 +273,20 @@ class Trainer:
                         break
             finally:
                 collector.shutdown()
-                if not env.is_closed:
+                if env is not None and not env.is_closed:
                     env.close()
         bar.close()
+
+    def collection_summary(self) -> dict[str, Any]:
+        """Where the frames came from; for Ray, this session's weight-sync cost per batch."""
+        out: dict[str, Any] = {"backend": self.cfg.backend, "workers": self.cfg.workers,
+                               "worker_frames": list(self.worker_frames)}
+        if self.cfg.backend == "ray":
+            sync = self.weight_sync_s
+            out.update(cluster=self.cluster, weight_syncs=len(sync),
+                       weight_sync_s_mean=sum(sync) / len(sync) if sync else None,
+                       weight_sync_s_max=max(sync) if sync else None)
+        return out
 
     def _update(self) -> dict[str, float]:
         batch = self.rb.sample()
@@ -291,8 +345,10 @@ def same_run(a: TrainConfig, b: TrainConfig) -> bool:
     return replace(a, **{k: getattr(b, k) for k in EXTENDABLE}) == b
 
 
-def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run ``cfg`` into ``out``; returns the final evaluation and counters."""
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          address: str | None = None) -> dict[str, Any]:
+    """Run ``cfg`` into ``out``; returns the final evaluation and counters. ``address``: the Ray cluster of
+    the ``ray`` backend (None: a local one for this run)."""
     out = Path(out)
     if (out / CHECKPOINT).exists() and not resume:
         raise ValueError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
@@ -303,7 +359,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             raise ValueError(f"--resume with a different configuration than {out / 'config.json'}")
     cfg.save(out / "config.json")
     t0 = time.perf_counter()
-    tr = Trainer(cfg, out, progress)
+    tr = Trainer(cfg, out, progress, address)
     if resume and (out / CHECKPOINT).exists():
         tr.restore()
     if cfg.bc_data:
@@ -315,7 +371,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         tr._evaluate()
     tr.save()
     result = {"frames": tr.frames, "updates": tr.updates, "bc_steps": tr.bc_done, "wall_s": time.perf_counter() - t0,
-              "final": tr.history[-1], "history": tr.history}
+              "collection": tr.collection_summary(), "final": tr.history[-1], "history": tr.history}
     from unicve_sim.io import atomic_write_json
 
     atomic_write_json(out / "result.json", result)
@@ -331,7 +387,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--curriculum", nargs="*", default=[], help="tasks in order; --frames split evenly")
     p.add_argument("--frames", type=int, default=d.frames, help="environment frames (bc: gradient steps)")
     p.add_argument("--seed", type=int, default=d.seed, help="training seed (networks, environments, sampling)")
-    p.add_argument("--workers", type=int, default=d.workers, help="environments in a ParallelEnv (1: none)")
+    p.add_argument("--workers", type=int, default=d.workers,
+                   help="local: environments in a ParallelEnv (1: none); ray: remote collectors, one environment each")
+    p.add_argument("--backend", choices=BACKENDS, default=d.backend,
+                   help="collect on this machine, or on Ray through torchrl's Ray collector (the distributed extra)")
+    p.add_argument("--address", default=None,
+                   help="ray: the cluster to join (HEAD_IP:6379, or 'auto'); default: a local one bound to 127.0.0.1")
     p.add_argument("--out", required=True, type=Path, help="run directory: config, log, checkpoints, policy")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--bev", action="store_true", help="CTX-HG on the BEV (the bev sensor on)")
@@ -366,7 +427,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
 
     net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None)
     return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
-                       workers=a.workers, network=net, intention_obs=a.intention_obs,
+                       workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
                        world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
@@ -382,7 +443,14 @@ def main(argv=None) -> int:
         cfg = config_from_args(a)
     except (ValueError, KeyError) as e:
         p.error(str(e))
-    res = train(cfg, a.out, resume=a.resume, progress=not a.no_progress)
+    if a.address is not None and cfg.backend != "ray":
+        p.error(f"--address {a.address!r} is for --backend ray (got --backend {cfg.backend})")
+    if cfg.backend == "ray":
+        from agents.scripts.ray_backend import INSTALL_HINT, ray_installed
+
+        if not ray_installed():
+            p.error(INSTALL_HINT)
+    res = train(cfg, a.out, resume=a.resume, progress=not a.no_progress, address=a.address)
     print(json.dumps({k: v for k, v in res.items() if k != "history"}, indent=1))
     return 0
 

@@ -27,13 +27,18 @@ def env_kwargs(cfg: TrainConfig, task: str, training: bool = True) -> dict[str, 
             "intention_obs": cfg.intention_obs, "with_scene": cfg.effective_blend > 0}
 
 
+def train_seed(cfg: TrainConfig, stage: int) -> int:
+    """The first training-environment seed of a collector: from the run's seed and the stage."""
+    return cfg.seed * TRAIN_SEED_STRIDE + stage * 1000
+
+
 def make_train_env(cfg: TrainConfig, task: str, stage: int):
     """One environment, or ``ParallelEnv(workers)``, seeded from the run's seed and the stage."""
     from agents.rl.envs import make_env, parallel_env
 
     kwargs = env_kwargs(cfg, task)
     env = parallel_env(cfg.workers, **kwargs) if cfg.workers > 1 else make_env(**kwargs)
-    env.set_seed(cfg.seed * TRAIN_SEED_STRIDE + stage * 1000)
+    env.set_seed(train_seed(cfg, stage))
     return env
 
 
@@ -154,4 +159,4 @@ def load_policy(path: str | Path):
 
 __all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "load_checkpoint", "load_policy",
            "make_loss", "make_networks", "make_optimisers", "make_train_env", "policy_payload", "rng_state",
-           "save_checkpoint", "set_rng_state"]
+           "save_checkpoint", "set_rng_state", "train_seed"]
