@@ -107,8 +107,9 @@ def make_ray_collector(env_kwargs: dict[str, Any], policy, workers: int, frames_
                        total_frames: int, init_random_frames: int, seed: int):
     """torchrl's Ray collector: ``workers`` remote collectors, one environment each (``make_env(**env_kwargs)``
     built on the worker), sync batches, worker ``i`` seeded with the ``i``-th seed of torchrl's chain from
-    ``seed`` (as ``ParallelEnv`` seeds its sub-environments). The policy's weights are pushed once before
-    the first batch."""
+    ``seed`` (as ``ParallelEnv`` seeds its sub-environments). A module policy's weights are pushed once
+    before the first batch."""
+    import torch
     from torchrl.collectors import Collector
     from torchrl.envs.utils import ExplorationType
 
@@ -121,7 +122,8 @@ def make_ray_collector(env_kwargs: dict[str, Any], policy, workers: int, frames_
                           backend_options={"remote_configs": dict(WORKER_RESOURCES)})
     try:
         collector.set_seed(seed)
-        collector.update_policy_weights_()
+        if isinstance(policy, torch.nn.Module):  # a driver policy (benchmarks) has no weights to send
+            collector.update_policy_weights_()
     except BaseException:
         collector.shutdown()
         raise

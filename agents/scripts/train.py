@@ -26,8 +26,8 @@ import torch
 
 from agents.scripts.config import ALGOS, BACKENDS, TrainConfig
 from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, load_checkpoint,
-                                  make_loss, make_networks, make_optimisers, make_train_env, policy_payload,
-                                  rng_state, save_checkpoint, set_rng_state, train_seed)
+                                  init_lazy_modules, make_loss, make_networks, make_optimisers, make_train_env,
+                                  policy_payload, rng_state, save_checkpoint, set_rng_state, train_seed)
 
 CHECKPOINT_KIND = "unicve-sim checkpoint"
 
@@ -83,7 +83,7 @@ class Trainer:
         self.cfg, self.out, self.progress, self.address = cfg, out, progress, address
         self.spec = action_spec()
         self.actor, self.qvalue = make_networks(cfg, self.spec)
-        self._init_lazy()
+        init_lazy_modules(cfg, self.actor, self.qvalue)
         self.loss, self.updater = make_loss(cfg, self.actor, self.qvalue, self.spec)
         self.opt = make_optimisers(cfg, self.loss)
         self.bc_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
@@ -102,24 +102,6 @@ class Trainer:
         from torchrl.record.loggers.csv import CSVLogger
 
         self.logger = CSVLogger(exp_name="log", log_dir=str(out))
-
-    def _init_lazy(self) -> None:
-        """One forward pass so every parameter exists before the optimisers see them."""
-        from tensordict import TensorDict
-
-        from agents.rl.envs import INTENT_ROWS
-
-        n = self.cfg.network
-        td = TensorDict({"ego_state": torch.zeros(1, 10), "route_ahead": torch.zeros(1, 20),
-                         "stop_line_ahead": torch.zeros(1, 4), "actors": torch.zeros(1, 8, 8)}, [1])
-        if n.intention:
-            td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
-        if n.bev:
-            side = 128 // self.cfg.bev_pool
-            td["bev"] = torch.zeros(1, n.bev_channels, side, side, dtype=torch.uint8)
-        self.actor(td)
-        td["action"] = torch.zeros(1, 3)
-        self.qvalue(td)
 
     # -- checkpoints ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:

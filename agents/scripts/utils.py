@@ -48,6 +48,23 @@ def make_networks(cfg: TrainConfig, action_spec):
     return actor, qvalue
 
 
+def init_lazy_modules(cfg: TrainConfig, actor, qvalue) -> None:
+    """One forward pass of zeros so every lazy parameter exists before an optimiser or a weight sync sees it."""
+    from agents.rl.envs import INTENT_ROWS
+
+    n = cfg.network
+    td = TensorDict({"ego_state": torch.zeros(1, 10), "route_ahead": torch.zeros(1, 20),
+                     "stop_line_ahead": torch.zeros(1, 4), "actors": torch.zeros(1, 8, 8)}, [1])
+    if n.intention:
+        td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
+    if n.bev:
+        side = 128 // cfg.bev_pool
+        td["bev"] = torch.zeros(1, n.bev_channels, side, side, dtype=torch.uint8)
+    actor(td)
+    td["action"] = torch.zeros(1, 3)
+    qvalue(td)
+
+
 def make_loss(cfg: TrainConfig, actor, qvalue, action_spec):
     """torchrl's SACLoss; with ``blend > 0`` its critic target blends in the world model's Q_w."""
     from torchrl.objectives import SoftUpdate, ValueEstimators
@@ -157,6 +174,6 @@ def load_policy(path: str | Path):
     return actor, payload
 
 
-__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "load_checkpoint", "load_policy",
-           "make_loss", "make_networks", "make_optimisers", "make_train_env", "policy_payload", "rng_state",
-           "save_checkpoint", "set_rng_state", "train_seed"]
+__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "init_lazy_modules",
+           "load_checkpoint", "load_policy", "make_loss", "make_networks", "make_optimisers", "make_train_env",
+           "policy_payload", "rng_state", "save_checkpoint", "set_rng_state", "train_seed"]
