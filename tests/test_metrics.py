@@ -1,4 +1,4 @@
-"""CARLA LB1.0 scoring, route-ending rules, collision debounce, interaction profiles, episode records."""
+"""CARLA LB1.0 scoring, route-ending rules, collision counting, interaction profiles, episode records."""
 
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from unicve_sim.metrics import (
     time_headway,
     time_to_intersection,
 )
+from unicve_sim.metrics.route_lanes import LaneBand, RouteLanes
 
 T = InfractionType
 
@@ -112,7 +113,7 @@ def test_set_ds_is_mean_of_route_ds_not_product_of_means():
     assert s["driving_score"] == pytest.approx(35.0)  # (50 + 20) / 2
     assert s["route_completion"] * s["infraction_penalty"] == pytest.approx(45.0)  # 60 x 0.75
     assert s["driving_score"] != pytest.approx(s["route_completion"] * s["infraction_penalty"])
-    assert s["driving_score_std"] == pytest.approx(15.0)
+    assert s["driving_score_std"] == pytest.approx(15.0 * math.sqrt(2.0))  # sample std, N - 1
     assert s["statuses"] == {"completed": 1, "blocked": 1}
 
 
@@ -130,7 +131,7 @@ def test_infractions_per_km():
     r2 = RouteResult.build(100, {T.STOP_SIGN: 1}, route_length_m=1000, duration_s=100, status="completed")
     s = summarize([r, r2])
     assert s["km_driven"] == pytest.approx(2.0)
-    assert s["infractions_per_km"] == pytest.approx(4 / 2.0)
+    assert s["infractions_per_km"] == pytest.approx(3.0 / 1.0 + 1.0 / 1.0)  # summed over routes
     assert s["infractions"]["collision_vehicle"] == 2
 
 
@@ -227,20 +228,21 @@ def test_completion_needs_99_percent_and_10_m():
 
 
 def test_near_the_end_without_99_percent_progress_is_not_completed():
-    # driving off route the whole way and arriving near the end does not complete the route
+    # 5 m beside the route and 7 m from its end, 95 % passed: RC 95 (no lateral condition), not completed
     mon = RouteMonitor(100.0, (100.0, 0.0))
+    mon.update(0.0, 0.0, 5.0, 0.0, (0.0, 5.0), 0.1)
     drive(mon, 0.0, 0.0, 95.0, 10.0, d=5.0)
     assert not mon.done
-    assert mon.route_completion == 0.0
-    assert mon.off_route_fraction == pytest.approx(1.0)
+    assert mon.route_completion == pytest.approx(95.0)
 
 
 def test_deviation_over_30_m_ends_route():
-    mon = RouteMonitor(500.0, (500.0, 0.0))
+    lanes = RouteLanes.uniform(500.0, [LaneBand(0.0, 1.75, "same")])
+    mon = RouteMonitor(500.0, (500.0, 0.0), lanes=lanes)
     t, s = drive(mon, 0.0, 0.0, 50.0, 10.0)
     mon.update(t + 0.1, s, 29.9, 5.0, (s, 29.9), 0.1)
     assert not mon.done
-    mon.update(t + 0.2, s, -30.5, 5.0, (s, -30.5), 0.1)
+    mon.update(t + 0.2, s, -30.0, 5.0, (s, -30.0), 0.1)  # InRouteTest: deviated unless closer than 30 m
     assert mon.status is RouteStatus.DEVIATED
     kinds = [i.type for i in mon.infractions]
     assert T.ROUTE_DEVIATION in kinds and T.OFF_ROUTE in kinds
@@ -293,42 +295,39 @@ def test_ending_rules_are_overridable():
     while not mon.done:
         t = round(t + 0.1, 6)
         mon.update(t, 0.0, 0.0, 0.0, (0.0, 0.0), 0.1)
-    assert mon.status is RouteStatus.BLOCKED and t == pytest.approx(2.1)
+    assert mon.status is RouteStatus.BLOCKED and t == pytest.approx(2.2)  # stopped for more than 2 s
     mon = RouteMonitor(50.0, (50.0, 0.0), rules=rules)
     mon.update(0.1, 1.0, 5.5, 3.0, (1.0, 5.5), 0.1)
     assert mon.status is RouteStatus.DEVIATED
     with pytest.raises(ValueError, match="blocked_time_s"):
         EndingRules(blocked_time_s=0.0)
-    with pytest.raises(ValueError, match="on_route_half_width_m"):
-        RouteMonitorConfig(on_route_half_width_m=float("nan"))
+    with pytest.raises(ValueError, match="safe_deviation_m"):
+        EndingRules(safe_deviation_m=40.0)
+    with pytest.raises(ValueError, match="max_unsafe_fraction"):
+        EndingRules(max_unsafe_fraction=0.0)
+    with pytest.raises(ValueError, match="progress_slack_m"):
+        RouteMonitorConfig(progress_slack_m=float("nan"))
 
 
-def test_no_progress_credit_off_route():
-    mon = RouteMonitor(100.0, (100.0, 0.0))
-    mon.update(0.1, 0.0, 0.0, 0.0, (0.0, 0.0), 0.1)
-    t, s = drive(mon, 0.1, 0.0, 30.0, 10.0)  # on route
-    t, s = drive(mon, t, s, 60.0, 10.0, d=5.0)  # parallel, 5 m off: not credited
-    t, s = drive(mon, t, s, 90.0, 10.0)  # back on route
-    assert not mon.done
-    # 30 m + 30 m, less the one re-entry step (1 m) whose start was off route
-    assert mon.route_completion == pytest.approx(59.0, abs=1e-6)
-    assert mon.max_progress_m == pytest.approx(90.0)
-    # steps that end off route: the diagonal step out (1 m along, 5 m sideways) and 29 parallel ones
-    off = math.hypot(1.0, 5.0) + 29.0
-    assert mon.off_route_distance_m == pytest.approx(off)
-    assert mon.distance_driven_m == pytest.approx(90.0 - 2.0 + 2 * math.hypot(1.0, 5.0))
-    assert mon.off_route_fraction == pytest.approx(off / mon.distance_driven_m)
-    assert sum(i.type is T.OFF_ROUTE for i in mon.infractions) == 1
-    r = mon.result()
-    assert r.infraction_penalty == pytest.approx(1.0 - mon.off_route_fraction)
-
-
-def test_wider_corridor_credits_the_same_drive():
-    mon = RouteMonitor(100.0, (100.0, 0.0), config=RouteMonitorConfig(on_route_half_width_m=6.0))
+def test_off_route_driving_is_charged_once_through_the_factor():
+    # 30 of 90 m advanced in an opposite lane: RC 90 (not reduced), factor 1 - 30/90
+    lanes = RouteLanes.uniform(100.0, [LaneBand(0.0, 1.75, "same"), LaneBand(3.5, 1.75, "opposite")])
+    mon = RouteMonitor(100.0, (100.0, 0.0), lanes=lanes)
     mon.update(0.1, 0.0, 0.0, 0.0, (0.0, 0.0), 0.1)
     t, s = drive(mon, 0.1, 0.0, 30.0, 10.0)
-    drive(mon, t, s, 60.0, 10.0, d=5.0)
-    assert mon.route_completion == pytest.approx(60.0, abs=1e-6)
+    t, s = drive(mon, t, s, 60.0, 10.0, d=3.5)
+    t, s = drive(mon, t, s, 90.0, 10.0)
+    assert not mon.done
+    assert mon.route_completion == pytest.approx(90.0)
+    assert mon.off_route_distance_m == pytest.approx(30.0)
+    assert mon.outside_intervals == [(pytest.approx(30.0), pytest.approx(60.0))]
+    assert mon.off_route_fraction == pytest.approx(30.0 / 90.0)
+    assert mon.distance_driven_m == pytest.approx(90.0 - 2.0 + 2 * math.hypot(1.0, 3.5))
+    offs = [i for i in mon.infractions if i.type is T.OFF_ROUTE]
+    assert len(offs) == 1 and offs[0].details["wrong_lane"] and not offs[0].details["outside_lanes"]
+    r = mon.result()
+    assert r.infraction_penalty == pytest.approx(1.0 - 30.0 / 90.0)
+    assert r.driving_score == pytest.approx(90.0 * (1.0 - 30.0 / 90.0))
 
 
 def test_progress_does_not_jump_and_does_not_double_count():
@@ -384,7 +383,7 @@ def test_recorded_infractions_enter_the_score():
 
 
 # ------------------------------------------------------------------------------------------- collisions
-def test_collision_debounce_continuous_contact_is_one_event():
+def test_collision_continuous_contact_is_one_event():
     tr = CollisionTracker([Semantic.VEHICLE, Semantic.PEDESTRIAN], ["car", "ped"])
     new = []
     for k in range(21):  # 2 s of contact at 10 Hz
@@ -393,37 +392,33 @@ def test_collision_debounce_continuous_contact_is_one_event():
     assert new[0].actor_name == "car" and new[0].position == (1.0, 2.0) and new[0].time_s == 0.0
 
 
-def test_collision_debounce_contact_gap_contact_is_two_events():
+def test_collision_contact_again_after_5_s_elsewhere_is_two_events():
     tr = CollisionTracker([Semantic.PEDESTRIAN])
-    t = 0.0
     for k in range(10):
-        tr.update(round(k * 0.1, 6), {0})
-    for k in range(10, 30):  # 2 s apart
-        tr.update(round(k * 0.1, 6), set())
-    for k in range(30, 40):
-        tr.update(round(k * 0.1, 6), {0})
+        tr.update(round(k * 0.1, 6), {0}, (0.0, 0.0))
+    for k in range(10, 60):
+        tr.update(round(k * 0.1, 6), set(), (0.2 * (k - 9), 0.0))
+    tr.update(6.0, {0}, (10.0, 0.0))  # 6 s after the first hit, 10 m on
     assert [i.type for i in tr.infractions] == [T.COLLISION_PEDESTRIAN] * 2
-    assert tr.infractions[1].time_s == pytest.approx(3.0)
-    # a short gap (0.5 s) is the same event
-    tr2 = CollisionTracker([Semantic.BUILDING])
-    for k in range(40):
-        t = round(k * 0.1, 6)
-        tr2.update(t, {0} if not (10 <= k < 15) else set())
-    assert len(tr2.infractions) == 1 and tr2.infractions[0].type is T.COLLISION_STATIC
+    assert tr.infractions[1].time_s == pytest.approx(6.0)
 
 
 def test_collision_types_and_bad_input():
     tr = CollisionTracker([Semantic.SIDEWALK, Semantic.OBSTACLE, Semantic.SIGNAL, Semantic.VEHICLE])
-    new = tr.update(0.0, [0, 1, 2, 3])
-    assert [i.type for i in new] == [T.COLLISION_STATIC] * 3 + [T.COLLISION_VEHICLE]
+    got = []
+    for k, a in enumerate((0, 1, 2, 3)):  # 4 m apart, so the 3 m rule keeps none out
+        got += tr.update(float(k), [a], (4.0 * k, 0.0))
+    assert [i.type for i in got] == [T.COLLISION_STATIC] * 2 + [T.COLLISION_VEHICLE]  # sidewalk: none
     with pytest.raises(ValueError, match="out of range"):
-        tr.update(0.1, {7})
+        tr.update(5.0, {7})
     with pytest.raises(ValueError, match="time_s"):
         tr.update(0.0 - 1.0, set())
     with pytest.raises(ValueError, match="ROAD"):
         CollisionTracker([Semantic.ROAD])
-    with pytest.raises(ValueError, match="debounce_s"):
-        CollisionTracker([Semantic.VEHICLE], debounce_s=-1.0)
+    with pytest.raises(ValueError, match="min_area_m"):
+        CollisionTracker([Semantic.VEHICLE], min_area_m=-1.0)
+    with pytest.raises(ValueError, match="actor_is_layout"):
+        CollisionTracker([Semantic.VEHICLE], actor_is_layout=[True, False])
 
 
 # --------------------------------------------------------------------------------------------- profiles

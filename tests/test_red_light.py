@@ -14,64 +14,70 @@ from unicve_sim.road.signals import AMBER, GREEN, RED
 from unicve_sim.runner import run_episode
 
 GROUPS = ("a", "b")
+HALF = 3.5  # the bus's half length: the tail segment runs from 2.8 m to 4.5 m behind its centre
 
 
 def _monitor(**kw) -> RedLightMonitor:
-    return RedLightMonitor([RouteStopLine(50.0, "sl_a", "a"), RouteStopLine(120.0, "sign", None)], GROUPS, **kw)
+    lines = [RouteStopLine(50.0, "sl_a", "a"), RouteStopLine(120.0, "sign", None)]
+    return RedLightMonitor(lines, GROUPS, HALF, **kw)
 
 
-def _drive(mon, fronts, states, speeds=None, d=0.0):
+def _drive(mon, centres, states, speeds=None, d=0.0):
     out = []
-    for k, (f, st) in enumerate(zip(fronts, states)):
+    for k, (c, st) in enumerate(zip(centres, states)):
         v = 5.0 if speeds is None else speeds[k]
-        out += mon.update(0.1 * k, f, d, v, np.array(st), (f, 0.0))
+        out += mon.update(0.1 * k, c, d, 0.0, v, np.array(st), (c, 0.0))
     return out
 
 
-def test_crossing_on_red_is_one_infraction():
+def test_the_rear_crossing_on_red_is_one_infraction():
+    # RunningRedLightTest: the tail segment [centre - 4.5, centre - 2.8] meets the line at centre 52.8..54.5
     mon = _monitor()
-    got = _drive(mon, [40, 45, 49.9, 50.4, 51, 60, 70], [(RED, GREEN)] * 7)
+    got = _drive(mon, [40, 45, 49.9, 50.4, 52.0, 53.0, 54.0, 60, 70], [(RED, GREEN)] * 9)
     assert [i.type for i in got] == [InfractionType.RED_LIGHT]
+    assert got[0].time_s == pytest.approx(0.5)  # the first sample with the tail on the line
     assert got[0].details["stop_line"] == "sl_a" and got[0].details["signal_group"] == "a"
     assert mon.infractions == tuple(got)
 
 
+def test_a_tail_passing_the_line_between_two_samples_is_seen():
+    assert len(_drive(_monitor(), [50.0, 52.5, 54.7, 57.0], [(RED, GREEN)] * 4)) == 1
+
+
 @pytest.mark.parametrize("state", [GREEN, AMBER])
 def test_crossing_on_green_or_amber_is_fine(state):
-    assert _drive(_monitor(), [45, 49, 51, 55], [(state, RED)] * 4) == []
+    assert _drive(_monitor(), [45, 49, 51, 53, 54, 55, 58], [(state, RED)] * 7) == []
 
 
-def test_standing_on_the_line_when_it_turns_red_is_fine():
-    mon = _monitor()
-    states = [(GREEN, RED), (AMBER, RED), (RED, RED), (RED, RED)]
-    assert _drive(mon, [49.0, 50.2, 50.2, 50.3], states) == []
+def test_other_groups_and_other_lanes_do_not_count():
+    assert _drive(_monitor(), [45, 53, 55], [(GREEN, RED)] * 3) == []  # group b is red, the line is group a's
+    assert _drive(_monitor(), [45, 53, 55], [(RED, RED)] * 3, d=3.5) == []  # the tail in the next lane
 
 
-def test_other_groups_and_driving_beside_the_route_do_not_count():
-    assert _drive(_monitor(), [45, 55], [(GREEN, RED)] * 2) == []  # group b is red, the line is group a's
-    assert _drive(_monitor(), [45, 55], [(RED, RED)] * 2, d=8.0) == []  # 8 m off the route corridor
-
-
-def test_stop_sign_needs_a_stop_close_before_the_line():
+def test_stop_sign_needs_a_stop_while_it_affects_the_bus():
+    # RunningStopTest: affected from 25 m before the line (5 m box + 20 m of lane ahead) to the line
     rolling = _monitor()
-    got = _drive(rolling, [100, 110, 115, 119, 121], [(GREEN, GREEN)] * 5)
+    got = _drive(rolling, [90, 100, 110, 116, 119, 121], [(GREEN, GREEN)] * 6)
     assert [i.type for i in got] == [InfractionType.STOP_SIGN]
-    stopped = _monitor()
-    speeds = [5.0, 2.0, 0.05, 0.0, 1.0, 3.0]
-    assert _drive(stopped, [100, 110, 115, 115, 118, 121], [(GREEN, GREEN)] * 6, speeds) == []
-    far = _monitor()  # a stop 25 m before the line does not count
-    assert len(_drive(far, [95, 95, 110, 121], [(GREEN, GREEN)] * 4, [0.0, 0.0, 5.0, 5.0])) == 1
+    assert got[0].time_s == pytest.approx(0.5)  # judged on leaving its influence
+    stopped = _monitor()  # a stop anywhere in the 25 m clears it, here 20 m before the line
+    speeds = [5.0, 5.0, 0.05, 3.0, 3.0, 3.0, 3.0]
+    assert _drive(stopped, [90, 96, 100, 105, 116, 119, 121], [(GREEN, GREEN)] * 7, speeds) == []
+    early = _monitor()  # a stop before the sign affects the bus does not count
+    assert len(_drive(early, [90, 90, 100, 116, 121], [(GREEN, GREEN)] * 5, [0.0, 0.0, 5.0, 5.0, 5.0])) == 1
 
 
 def test_bad_inputs_name_the_value():
-    with pytest.raises(ValueError, match="front_s"):
-        _monitor().update(0.0, float("nan"), 0.0, 1.0, np.array([RED, RED]), (0, 0))
+    with pytest.raises(ValueError, match="centre_s"):
+        _monitor().update(0.0, float("nan"), 0.0, 0.0, 1.0, np.array([RED, RED]), (0, 0))
     with pytest.raises(ValueError, match="signal_states"):
-        _monitor().update(0.0, 1.0, 0.0, 1.0, np.array([RED]), (0, 0))
+        _monitor().update(0.0, 1.0, 0.0, 0.0, 1.0, np.array([RED]), (0, 0))
     with pytest.raises(ValueError, match="'zz'"):
         RedLightMonitor([RouteStopLine(1.0, "x", "zz")], GROUPS)
-    with pytest.raises(ValueError, match="corridor_half_width_m"):
-        _monitor(corridor_half_width_m=0.0)
+    with pytest.raises(ValueError, match="half_length_m"):
+        RedLightMonitor([], GROUPS, 0.0)
+    with pytest.raises(ValueError, match="lane_width"):
+        RedLightMonitor([RouteStopLine(1.0, "x", "a", lane_width=-1.0)], GROUPS)
 
 
 class _IgnoresSignals(PurePursuitDriver):

@@ -150,6 +150,9 @@ def test_expert_completes_without_collisions(name, full):
         assert r.route_completion == pytest.approx(100.0), (k, r.status)
         assert sum(r.infractions[c] for c in COLLISIONS) == 0, (k, r.infractions)
         ds.append(r.driving_score)
+        if name == "narrow_road_encounter":  # LB1.0 charges the pass in the opposite lane, and nothing else
+            assert 0.0 < r.off_route_fraction < 0.35, k
+            assert r.infraction_penalty == pytest.approx(1.0 - r.off_route_fraction), (k, r.infractions)
         sc = run.record.meta["scenario_events"][_task(name).scenarios[0].name]
         phases = [p[1] for p in run.record.meta["phases"]]
         if name == "unprotected_left_turn":
@@ -163,7 +166,8 @@ def test_expert_completes_without_collisions(name, full):
         else:
             cols = ProfileRecorder.from_dict(run.record.profiles).as_arrays()
             assert cols["lane_change_active"].max() == 1.0 and sc["overtaken"] >= 1
-    assert np.mean(ds) >= 90.0
+    if name != "narrow_road_encounter":
+        assert np.mean(ds) >= 90.0
 
 
 def test_no_interaction_waits_behind_the_truck_for_ever(full):

@@ -1,4 +1,5 @@
-"""Route metrics: CARLA leaderboard 1.0 scoring, route-ending rules, collisions, interaction profiles."""
+"""Route metrics: CARLA leaderboard 1.0 scoring and its criteria (route completion, outside route lanes,
+route-ending rules, collisions, red lights, stop signs), the project's extension infractions, profiles."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from unicve_sim.metrics.infractions import (
     count_by_type,
 )
 from unicve_sim.metrics.profiles import ProfileRecorder, time_headway, time_to_intersection
+from unicve_sim.metrics.route_lanes import LaneBand, RouteLanes
 from unicve_sim.metrics.route_monitor import EndingRules, RouteMonitor, RouteMonitorConfig
 
 __all__ = [
@@ -35,8 +37,10 @@ __all__ = [
     "EpisodeRecord",
     "Infraction",
     "InfractionType",
+    "LaneBand",
     "ProfileRecorder",
     "RouteMonitor",
+    "RouteLanes",
     "RouteMonitorConfig",
     "RouteResult",
     "RouteStatus",

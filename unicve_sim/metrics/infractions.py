@@ -8,8 +8,9 @@ Three families share one enum so a route's record counts them all in one place:
   behaviour, imposed hard braking): multiplicative coefficients used only by the *extended* penalty,
   which is reported beside, never instead of, the pure LB1.0 score.
 * Events (off route, timeout, blocked, deviation): recorded for the report but carrying no
-  coefficient. LB1.0 charges off-route driving through the factor (1 - %off/100), and a route that
-  ends early is already charged by its lower route completion.
+  coefficient. LB1.0 charges driving outside the route lanes through the factor (1 - %off/100), an
+  ``off_route`` event marking each time the bus leaves them, and a route that ends early is already
+  charged by its lower route completion.
 """
 
 from __future__ import annotations
