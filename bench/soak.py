@@ -26,9 +26,9 @@ import os
 import sys
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -246,7 +246,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check_args(p: argparse.ArgumentParser, a) -> None:
     import tasks
-
     from agents.drivers.base import driver_names
 
     if a.quick:
