@@ -19,6 +19,12 @@ from pathlib import Path
 from typing import Any
 
 DRIVERS = ("expert", "no_interaction")
+LEGEND = ("Scored by CARLA leaderboard 1.0's rules (`unicve_sim.metrics`, checked rule by rule in "
+          "`tests/test_carla_rules.py`): RC, penalty (with the outside-route-lanes factor) and DS are means over "
+          "the episodes, DS sd their sample standard deviation, inf/km the leaderboard's sum over episodes of "
+          "each episode's penalised infractions per km driven, outside lanes % the mean share of the route "
+          "advanced outside the route lanes (an opposite lane, or off every lane). ext DS also charges the "
+          "extension infractions (yield failure, missed pickup, unneeded stop, hard braking imposed).")
 #: the paper's order of the route's scenarios
 SCENARIOS = ("left_turn", "bus_stop", "narrow_road", "crosswalk", "overtake")
 
@@ -44,8 +50,14 @@ def summarise(path: Path) -> dict[str, Any]:
         for inf in e["infractions"]:
             counts[inf["type"]] += 1
     s = r["summary"]
+    off = [e["result"].get("off_route_fraction") for e in eps]
     out = {"task": r["task"], "driver": r["driver"], "seed": r["seed"], "episodes": len(eps), "route_completion": s["route_completion"], "driving_score": s["driving_score"],
-           "extended_driving_score": s["extended_driving_score"], "infractions": dict(sorted(counts.items())),
+           "extended_driving_score": s["extended_driving_score"],
+           # LB1.0's spread (sample std), its infractions per km (per route, summed) and the outside-lanes share
+           "infraction_penalty": s.get("infraction_penalty"), "driving_score_std": s.get("driving_score_std"),
+           "infractions_per_km": s.get("infractions_per_km"),
+           "off_route_percent": 100.0 * sum(off) / len(off) if off and None not in off else None,
+           "infractions": dict(sorted(counts.items())),
            "statuses": dict(statuses), "mean_sim_s": sum(e["result"]["duration_s"] for e in eps) / len(eps),
            "seeds": seeds, "seeding": seeding(r["seed"], seeds),
            "command": f"unicve-sim run {r['task']} --driver {r['driver']} --seed {r['seed']} --episodes {len(eps)}"}
@@ -60,12 +72,20 @@ def _fmt_inf(d: dict[str, int]) -> str:
     return ", ".join(f"{k} {v}" for k, v in d.items()) or "-"
 
 
+def _num(v: Any, digits: int) -> str:
+    return "-" if v is None or v != v else f"{v:.{digits}f}"  # None: an older file; v != v: NaN (one episode)
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
-    lines = ["| task | driver | episodes | RC | DS | ext DS | statuses | infractions |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | driver | episodes | RC | DS | ext DS | penalty | DS sd | inf/km | outside lanes % | statuses "
+             "| infractions |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         st = ", ".join(f"{k} {v}" for k, v in r["statuses"].items())
         lines.append(f"| {r['task']} | {r['driver']} | {r['episodes']} | {r['route_completion']:.1f} | "
-                     f"{r['driving_score']:.1f} | {r['extended_driving_score']:.1f} | {st} | {_fmt_inf(r['infractions'])} |")
+                     f"{r['driving_score']:.1f} | {r['extended_driving_score']:.1f} | "
+                     f"{_num(r.get('infraction_penalty'), 3)} | {_num(r.get('driving_score_std'), 1)} | "
+                     f"{_num(r.get('infractions_per_km'), 2)} | {_num(r.get('off_route_percent'), 1)} | {st} | "
+                     f"{_fmt_inf(r['infractions'])} |")
     for r in rows:
         if "scenarios" in r:
             lines += ["", f"{r['task']}, {r['driver']}, per scenario (mean over {r['episodes']} episodes):", "",
@@ -96,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         schemes = sorted({r["seeding"] for r in rows})
         atomic_write_text(a.md, "# Driving results\n\nMade by `python -m bench.driving_tables` from the JSON of "
                                 "the commands in each row's `command` (`docs/results/driving.json`); seeding: "
-                                + "; ".join(schemes) + ".\n\n" + md)
+                                + "; ".join(schemes) + ".\n\n" + LEGEND + "\n\n" + md)
     return 0
 
 

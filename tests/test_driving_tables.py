@@ -40,3 +40,20 @@ def test_rows_name_each_episodes_seed(tmp_path):
     assert row["seeds"] == [3, 4, 5] and row["seeding"] == "episode k seeded 3 + k"
     assert main([str(tmp_path), "--md", str(tmp_path / "t.md")]) == 0
     assert "seeding: episode k seeded 3 + k" in (tmp_path / "t.md").read_text()
+
+
+def test_rows_carry_the_lb1_spread_rate_and_outside_share(tmp_path):
+    path = tmp_path / "narrow_road_encounter_expert.json"
+    eps = [{"result": {"status": "completed", "duration_s": 50.0, "off_route_fraction": f}, "infractions": [],
+            "meta": {"seed": k}, "profiles": {}} for k, f in enumerate((0.2, 0.3))]
+    summary = {"route_completion": 100.0, "driving_score": 75.0, "extended_driving_score": 75.0,
+               "infraction_penalty": 0.75, "driving_score_std": 7.0710678, "infractions_per_km": 0.0}
+    path.write_text(json.dumps({"task": "narrow_road_encounter", "driver": "expert", "seed": 0, "episodes": eps,
+                                "summary": summary}))
+    row = summarise(path)
+    assert row["off_route_percent"] == 25.0 and row["driving_score_std"] == 7.0710678
+    assert main([str(tmp_path), "--md", str(tmp_path / "t.md")]) == 0
+    assert "| 100.0 | 75.0 | 75.0 | 0.750 | 7.1 | 0.00 | 25.0 | completed 2 |" in (tmp_path / "t.md").read_text()
+    _run_file(tmp_path / "bus_route_expert.json", "bus_route", "expert", ["completed"], [[]])  # an older file
+    assert main([str(tmp_path), "--md", str(tmp_path / "t.md")]) == 0
+    assert "| 75.0 | 70.0 | 65.0 | - | - | - | - | completed 1 |" in (tmp_path / "t.md").read_text()
