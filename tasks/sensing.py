@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 SENSOR_FAMILIES = ("lidar", "cameras", "radar", "bev")
 EGO_BODY = "minibus/chassis"
 
@@ -27,6 +29,7 @@ class SensorConfig:
     lidar_point_units: tuple[str, ...] = ("roof",)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for f in self.families:
             if f not in SENSOR_FAMILIES:
                 raise ValueError(f"unknown sensor family {f!r}; valid: {', '.join(SENSOR_FAMILIES)}")

@@ -26,6 +26,7 @@ from tensordict import TensorDict
 
 from agents.data.scene import AGENT_FEATURES, MAX_AGENTS, MapConfig, build_map_tokens, nearest_tokens, scene_agents
 from agents.data.store import write_dataset
+from unicve_sim.validation import check_fields
 
 ACTION_LOW = np.array([0.0, 0.0, -1.0])
 ACTION_HIGH = np.array([1.0, 1.0, 1.0])
@@ -49,6 +50,7 @@ class CollectConfig:
     reward: bool = True  # store the unified reward's terms (agents.rl.reward)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes!r}")
         if not (0 <= self.seed and self.seed + self.episodes <= 2 ** 32):

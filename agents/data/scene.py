@@ -13,6 +13,7 @@ import numpy as np
 
 from unicve_sim.constants import Semantic
 from unicve_sim.entities.car import PARK_ORIGIN
+from unicve_sim.validation import check_fields
 from unicve_sim.world import WorldState
 
 #: agent slots per step: the bus plus at most 31 actors.
@@ -44,6 +45,7 @@ class MapConfig:
     radius_m: float = 80.0  # tokens whose nearest point is farther are masked out
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not (np.isfinite(self.token_length_m) and self.token_length_m > 0):
             raise ValueError(f"token_length_m must be > 0, got {self.token_length_m!r}")
         if self.points < 2:

@@ -28,6 +28,7 @@ import numpy as np
 
 from unicve_sim.behaviours.prediction import travel_time
 from unicve_sim.road.signals import AMBER, RED
+from unicve_sim.validation import check_fields
 
 _G = 9.81
 #: The hardest braking the expert plans with (the bus stops at about 6.5 m/s^2).
@@ -69,6 +70,9 @@ class ExpertConfig:
     lc_duration_s: float = 4.5
     lc_min_length_m: float = 30.0
     lc_clear_ahead_m: float = 90.0  # no lane change with a stop line or lane end this close
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 
 @dataclass(frozen=True)
 class PurePursuitConfig:
@@ -24,6 +26,9 @@ class PurePursuitConfig:
     kp: float = 0.5
     ki: float = 0.08
     cruise_fraction: float = 0.9  # of the speed limit
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def interpolate_along(points: np.ndarray, distance: float) -> np.ndarray:

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from unicve_sim import skeleton
+from unicve_sim.validation import check_fields
 
 STREAMS: tuple[str, ...] = ("joint", "bone", "joint_bone")
 PROTOCOLS: tuple[str, ...] = ("cross_subject", "cross_view")
@@ -42,6 +43,7 @@ class InputConfig:
     mask_3d_by_views: bool = True  # a 3D joint counts as observed only where some camera sees it
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.stream not in STREAMS:
             raise ValueError(f"unknown stream {self.stream!r}; valid: {', '.join(STREAMS)}")
         views = tuple(int(v) for v in self.camera_views)

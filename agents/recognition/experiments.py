@@ -32,6 +32,7 @@ import numpy as np
 from agents.recognition.data import PROTOCOLS, InputConfig
 from agents.recognition.models import MODEL_NAMES
 from unicve_sim.io import atomic_write_json, atomic_write_text
+from unicve_sim.validation import check_fields
 
 MODEL_LABELS = {"hgnn_mstf": "HGNN-MSTF", "hgnn_spa": "HGNN-SPA", "hgnn_tem": "HGNN-TEM", "stgcn": "ST-GCN",
                 "mlp": "MLP"}
@@ -60,6 +61,7 @@ class ExperimentConfig:
     timing_repeats: int = 50
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for m in self.models:
             if m not in MODEL_NAMES:
                 raise ValueError(f"unknown model {m!r}; valid: {', '.join(MODEL_NAMES)}")

@@ -38,6 +38,7 @@ from agents.recognition.inference import TracedRecogniser
 from agents.recognition.regions import REGION_NAMES, Region, RegionMap
 from unicve_sim.behaviours.motions import Behaviour
 from unicve_sim.road.network import RoadNetwork
+from unicve_sim.validation import check_fields
 
 
 class Intention(enum.IntEnum):
@@ -91,6 +92,7 @@ class IntentConfig:
     stop_margin: float = 1.0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not (np.isfinite(self.position_sigma) and self.position_sigma >= 0):
             raise ValueError(f"position_sigma must be a non-negative number, got {self.position_sigma!r}")
         if not (isinstance(self.grid, int) and self.grid >= 1):

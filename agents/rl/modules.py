@@ -23,6 +23,8 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 
+from unicve_sim.validation import check_fields
+
 STATE_KEYS = ("ego_state", "route_ahead", "stop_line_ahead")
 #: divide each ego_state column by this: speed, yaw rate, accel, d, heading error, limit, progress,
 #: last throttle, brake, steer
@@ -49,6 +51,7 @@ class NetworkConfig:
     intention: bool = False
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("hidden", "actor_feat", "bev_channels", "ctx_dim", "top_n", "knn_k", "hg_layers"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.rl.modules import NetworkConfig
+from unicve_sim.validation import check_fields
 
 ALGOS = ("unicve", "sac", "bc")
 #: where frames are collected: ``local`` (one environment, or ``ParallelEnv(workers)`` on this machine) or
@@ -68,6 +69,7 @@ class TrainConfig:
     max_episode_steps: int | None = 1_500
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.algo not in ALGOS:
             raise ValueError(f"TrainConfig.algo must be one of {ALGOS}, got {self.algo!r}")
         ints = ("frames", "workers", "frames_per_batch", "batch_size", "buffer_size", "bev_pool", "wm_horizon",

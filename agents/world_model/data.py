@@ -16,6 +16,7 @@ from tensordict import TensorDict
 
 from agents.data.scene import AGENT_FEATURES, TokenType
 from unicve_sim.constants import Semantic
+from unicve_sim.validation import check_fields
 
 HISTORY = 10
 HORIZON = 30
@@ -45,6 +46,7 @@ class WindowConfig:
     map_tokens: int = 24
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.agents < 2:
             raise ValueError(f"agents must be >= 2 (the bus and one other), got {self.agents!r}")
         if self.map_tokens < 1:

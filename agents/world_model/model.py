@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from agents.world_model.data import DT, HISTORY, HORIZON, KIND_CLASSES, N_TOKEN_TYPES, SIGNAL_CLASSES
+from unicve_sim.validation import check_fields
 
 POS_SCALE = 10.0  # m: inputs are divided by this
 PLAN_KNOTS = (4, 9, 14, 19, 24, 29)  # plan steps (0.5 s apart) each agent sees in its own frame
@@ -50,6 +51,7 @@ class ModelConfig:
     plan_drop: float = 0.5
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("d_model", "layers", "heads", "modes", "map_points"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:

@@ -22,6 +22,7 @@ from agents.data.store import Dataset, load_dataset
 from agents.world_model.baselines import BASELINES, fit_scales
 from agents.world_model.data import WindowConfig, gather_windows, split_by_seed, window_starts
 from agents.world_model.model import JTPWM, ModelConfig, loss_fn, parameter_count
+from unicve_sim.validation import check_fields
 
 CHECKPOINT_FORMAT = "jtpwm-1"
 
@@ -44,6 +45,7 @@ class TrainConfig:
     windows: WindowConfig = field(default_factory=WindowConfig)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("steps", "batch_size", "threads", "val_every", "eval_interval", "val_windows", "stride"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:

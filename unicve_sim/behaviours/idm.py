@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 #: Accelerations are floored at this deceleration (m/s^2): the model's own braking diverges as the gap
 #: closes, real brakes do not.
 MAX_DECEL = 9.0
@@ -30,6 +32,7 @@ class IDMParams:
     delta: float = 4.0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("time_headway", "min_gap", "max_accel", "comfort_decel", "delta"):
             v = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(v)) or np.any(v <= 0):

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 
 @dataclass(frozen=True)
 class MobilParams:
@@ -26,6 +28,7 @@ class MobilParams:
     keep_right_bias: np.ndarray | float = 0.2  # m/s^2
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("politeness", "threshold", "safe_decel", "keep_right_bias"):
             v = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(v)) or np.any(v < 0):

@@ -45,6 +45,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 ACTUATED_JOINTS: tuple[str, ...] = (
     "spine_flex",
     "spine_lat",
@@ -292,6 +294,7 @@ class Style:
     posture: tuple[float, ...] = (0.0,) * N_ACTUATED  # static joint offsets (rad)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not (math.isfinite(self.tempo) and 0.5 <= self.tempo <= 2.0):
             raise ValueError(f"Style.tempo must be in [0.5, 2], got {self.tempo!r}")
         if not (math.isfinite(self.amplitude) and 0.3 <= self.amplitude <= 2.0):

@@ -54,6 +54,7 @@ from unicve_sim.constants import CONTROL_TIMESTEP
 from unicve_sim.entities.car import Fleet
 from unicve_sim.road.network import RoadNetwork
 from unicve_sim.road.signals import AMBER, RED
+from unicve_sim.validation import check_fields
 from unicve_sim.world import WorldState
 
 _TABLES: dict[int, tuple[RoadNetwork, LaneTable]] = {}
@@ -150,6 +151,7 @@ class TrafficConfig:
                                                                        "left": 0.2})
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.plan_lanes < 2:
             raise ValueError(f"plan_lanes must be >= 2, got {self.plan_lanes!r}")
         for name in ("lookahead_m", "lateral_accel", "lane_change_s", "min_turn_radius", "yield_horizon_m"):

@@ -68,6 +68,7 @@ from unicve_sim.sensors.skeleton_view import (
     default_pedestrian_views,
 )
 from unicve_sim.skeleton import BONES, CENTER, JOINT_NAMES, NUM_JOINTS, PARTS
+from unicve_sim.validation import check_fields
 
 FORMAT_VERSION = 1
 NPZ_NAME = "skeletons.npz"
@@ -118,6 +119,7 @@ class SkeletonDatasetConfig:
     cross_view_test: tuple[int, ...] = (1,)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         def integer(name: str, lo: int) -> None:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:

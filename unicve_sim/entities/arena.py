@@ -17,6 +17,7 @@ from unicve_sim.road.builder import rect
 from unicve_sim.road.geometry import Path
 from unicve_sim.road.network import RoadNetwork
 from unicve_sim.road.signals import AMBER, GREEN, RED
+from unicve_sim.validation import check_fields
 
 ROAD_Z = 0.004
 MARK_Z = 0.008
@@ -28,13 +29,16 @@ LAMP_OFF = (0.12, 0.12, 0.12, 1.0)
 
 @dataclass(frozen=True)
 class ArenaStyle:
-    ground_rgba: tuple = (0.36, 0.45, 0.30, 1.0)
-    road_rgba: tuple = (0.22, 0.22, 0.24, 1.0)
-    sidewalk_rgba: tuple = (0.62, 0.60, 0.56, 1.0)
-    marking_rgba: tuple = (0.92, 0.92, 0.90, 1.0)
-    centre_rgba: tuple = (0.95, 0.75, 0.10, 1.0)
-    bay_rgba: tuple = (0.45, 0.18, 0.15, 1.0)
+    ground_rgba: tuple[float, float, float, float] = (0.36, 0.45, 0.30, 1.0)
+    road_rgba: tuple[float, float, float, float] = (0.22, 0.22, 0.24, 1.0)
+    sidewalk_rgba: tuple[float, float, float, float] = (0.62, 0.60, 0.56, 1.0)
+    marking_rgba: tuple[float, float, float, float] = (0.92, 0.92, 0.90, 1.0)
+    centre_rgba: tuple[float, float, float, float] = (0.95, 0.75, 0.10, 1.0)
+    bay_rgba: tuple[float, float, float, float] = (0.45, 0.18, 0.15, 1.0)
     ground_size: float = 800.0
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 class _MeshBuilder:

@@ -31,6 +31,7 @@ import numpy as np
 from unicve_sim.metrics.driving_score import RouteResult, RouteStatus
 from unicve_sim.metrics.infractions import Infraction, InfractionType, count_by_type
 from unicve_sim.metrics.route_lanes import RouteLanes
+from unicve_sim.validation import check_fields
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
@@ -57,6 +58,7 @@ class EndingRules:
     completion_radius_m: float = 10.0  # ... and closer than this to the route end: 'completed'
 
     def __post_init__(self) -> None:
+        check_fields(self)
         _positive("max_deviation_m", self.max_deviation_m)
         if self.safe_deviation_m is not None:
             _positive("safe_deviation_m", self.safe_deviation_m)
@@ -89,6 +91,7 @@ class RouteMonitorConfig:
     progress_slack_m: float = 0.5  # per-step progress may exceed speed x dt by this much
 
     def __post_init__(self) -> None:
+        check_fields(self)
         _positive("progress_slack_m", self.progress_slack_m, allow_zero=True)
 
 

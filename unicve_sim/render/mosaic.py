@@ -41,6 +41,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from unicve_sim.constants import Semantic
 from unicve_sim.sensors.bev import BevRasterizer, BevSpec, render_bev_rgb
+from unicve_sim.validation import check_fields
 
 #: where each camera sits in the 3 x 3 grid (row, column); (2, 0) and (2, 2) hold the HUD and metrics.
 CAMERA_GRID: dict[str, tuple[int, int]] = {
@@ -92,6 +93,7 @@ class MosaicConfig:
     seed: int = 0  # LiDAR noise of the video's own sensor copy
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("camera_width", "camera_height", "bev_scale", "fps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:

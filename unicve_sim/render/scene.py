@@ -31,6 +31,7 @@ import numpy as np
 from unicve_sim.constants import GROUP_PEDESTRIAN, Semantic, semantic_of_geom_name
 from unicve_sim.sensors.lidar import _raw  # (MjModel, MjData) of a Physics or a pair: one helper for both
 from unicve_sim.skeleton import BONES, JOINT_NAMES
+from unicve_sim.validation import check_fields
 
 _G = mujoco.mjtGeom
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
@@ -67,6 +68,7 @@ class ViewConfig:
     background_bottom: tuple[float, float, float] = (0.90, 0.93, 0.97)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if isinstance(self.lidar_max_points, bool) or not isinstance(self.lidar_max_points, int) \
                 or self.lidar_max_points < 1:
             raise ValueError(f"lidar_max_points must be a positive int, got {self.lidar_max_points!r}")

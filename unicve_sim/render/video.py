@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from unicve_sim.constants import PHYSICS_TIMESTEP
+from unicve_sim.validation import check_fields
 
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower", "veryslow")
 
@@ -31,6 +32,7 @@ class VideoConfig:
     preset: str = "veryfast"
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for name in ("width", "height", "fps"):
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:

@@ -27,6 +27,7 @@ from unicve_sim.road.geometry import Path
 from unicve_sim.road.network import Building, BusStop, Crosswalk, Junction, Road, RoadNetwork, StopLine
 from unicve_sim.road.route import Route
 from unicve_sim.road.signals import SignalPlan, Stage
+from unicve_sim.validation import check_fields
 
 ARTERIAL_LANE_W = 3.5
 NARROW_LANE_W = 3.0
@@ -58,6 +59,7 @@ class TownConfig:
     bus_stop_s: tuple[float, float] = (150.0, 190.0)  # along west/f0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not 0.0 <= self.building_density <= 2.0:
             raise ValueError(f"building_density must be in [0, 2], got {self.building_density!r}")
 

@@ -31,6 +31,7 @@ from unicve_sim.sensors.cameras import (
     resolve_camera_id,
 )
 from unicve_sim.skeleton import NUM_JOINTS
+from unicve_sim.validation import check_fields
 
 
 def default_pedestrian_views() -> tuple[CameraSpec, ...]:
@@ -53,6 +54,7 @@ class SkeletonViewConfig:
     max_range: float = 80.0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         views = tuple(self.views)
         if not views or not all(isinstance(v, CameraSpec) for v in views):
             raise ValueError(f"views must be a non-empty sequence of CameraSpec, got {self.views!r}")
