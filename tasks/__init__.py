@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from typing import Any
 
@@ -50,6 +51,11 @@ def describe() -> dict[str, str]:
 def make_task(name: str, **options: Any):
     cls = task_class(name)
     bus_spec = options.pop("bus_spec", None)
+    valid = [f.name for f in dataclasses.fields(cls.default_config())]
+    unknown = [k for k in options if k not in valid]
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for task {name!r}; valid: "
+                         f"{', '.join(valid)}, bus_spec")
     return cls(cls.default_config(**options), bus_spec=bus_spec)
 
 

@@ -38,6 +38,7 @@ from unicve_sim.road.signals import combine_states
 from unicve_sim.world import ActorSource, WorldState, gather_actors
 
 from tasks.sensing import SensorConfig, SensorSet, mount_sensors
+from unicve_sim.validation import check_fields
 
 LOOKAHEAD_POINTS = 10
 LOOKAHEAD_SPACING_M = 5.0
@@ -78,6 +79,7 @@ class DrivingTaskConfig:
     sensors: tuple[str, ...] = ()  # any of "lidar", "cameras", "radar", "bev" (or "all")
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if len(self.route_lanes) == 0:
             raise ValueError("route_lanes is empty")
         if not np.isfinite(self.start_s) or self.start_s < 0:
@@ -86,6 +88,12 @@ class DrivingTaskConfig:
             raise ValueError(f"end_s={self.end_s!r} must exceed start_s={self.start_s!r}")
         if not np.isfinite(self.initial_speed) or self.initial_speed < 0:
             raise ValueError(f"initial_speed must be >= 0, got {self.initial_speed!r}")
+        if not (np.isfinite(self.on_route_half_width_m) and self.on_route_half_width_m > 0):
+            raise ValueError(f"on_route_half_width_m must be > 0, got {self.on_route_half_width_m!r}")
+        lo, hi = self.signal_offset_range_s
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+            raise ValueError(f"signal_offset_range_s must be finite (low, high) with low <= high, got "
+                             f"{self.signal_offset_range_s!r}")
 
 
 class DrivingTask(composer.Task):
@@ -101,8 +109,13 @@ class DrivingTask(composer.Task):
         self.end_s = self.route.length if config.end_s is None else float(config.end_s)
         if self.end_s > self.route.length + 1e-6:
             raise ValueError(f"end_s={self.end_s:.1f} beyond the route length {self.route.length:.1f}")
+        if config.start_s >= self.end_s:
+            raise ValueError(f"start_s={config.start_s!r} must be before the route's end at {self.end_s:.1f} m")
         self._arena = TownArena(self.network)
         self.bus = Minibus(bus_spec)
+        if config.initial_speed > self.bus.spec.max_speed:
+            raise ValueError(f"initial_speed={config.initial_speed!r} m/s exceeds the bus's top speed "
+                             f"{self.bus.spec.max_speed} m/s")
         self.sensor_config = SensorConfig.coerce(config.sensors)
         self.camera_rig = mount_sensors(self.bus, self.sensor_config)
         self._arena.add_free_entity(self.bus)

@@ -119,6 +119,8 @@ class ScenarioTaskConfig(DrivingTaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.cast_seed < 0:
+            raise ValueError(f"cast_seed must be an integer >= 0, got {self.cast_seed!r}")
         r = self.pedestrian_physics_radius_m
         if not isinstance(r, (int, float)) or np.isnan(r) or r <= 0:
             raise ValueError(f"pedestrian_physics_radius_m must be > 0 (inf allowed), got {r!r}")
