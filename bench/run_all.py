@@ -2,6 +2,7 @@
 
 Sections are the modules in this folder; each exposes ``main(argv)`` accepting ``--json PATH`` (and
 ``--quick`` for a seconds-long smoke run). Sections that fail are reported as failed, not skipped.
+The soak (``bench/soak.py``, hours long) runs only when named: ``unicve-sim bench --only soak``.
 """
 
 from __future__ import annotations
@@ -28,7 +29,10 @@ SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "bev": ("bench.bench_bev", [], ["--quick"]),
     "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
     "rl": ("bench.bench_rl", [], ["--quick"]),
+    "soak": ("bench.soak", ["--log", "out/soak/progress.jsonl"], ["--quick"]),
 }
+#: sections run only when named with ``--only`` (hours long: 1,000 episodes in one process)
+OPT_IN = frozenset({"soak"})
 
 
 def _lidar_targets(res: dict) -> list[dict]:
@@ -92,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="unicve-sim bench", description=__doc__)
     p.add_argument("--json", metavar="PATH", help="write the combined results here (default: print only)")
     p.add_argument("--only", nargs="*", choices=sorted(SECTIONS), metavar="SECTION",
-                   help=f"run only these sections: {', '.join(sorted(SECTIONS))} (default: all)")
+                   help=f"run only these sections: {', '.join(sorted(SECTIONS))} (default: all but "
+                        f"{', '.join(sorted(OPT_IN))}, which run only when named)")
     p.add_argument("--quick", action="store_true",
                    help="a seconds-long smoke run of each section (default: the full run)")
     p.add_argument("--cpu", type=int, default=0,
@@ -106,13 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     from unicve_sim.io import atomic_write_json
 
-    a = build_parser().parse_args(argv)
+    p = build_parser()
+    a = p.parse_args(argv)
+    if not a.no_pin and hasattr(os, "sched_getaffinity") and a.cpu not in os.sched_getaffinity(0):
+        p.error(f"--cpu {a.cpu} is not a core this process may run on: {sorted(os.sched_getaffinity(0))}")
     if not a.no_pin and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {a.cpu})
     out = {"machine": machine_info(), "quick": a.quick, "pinned_cpu": None if a.no_pin else a.cpu,
            "load_average": {"start": list(os.getloadavg())}, "sections": {}}
     targets = []
-    for name in a.only or list(SECTIONS):
+    for name in a.only or [n for n in SECTIONS if n not in OPT_IN]:
         module, full_args, quick_args = SECTIONS[name]
         print(f"\n## {name}\n", flush=True)
         with tempfile.TemporaryDirectory() as tmp:

@@ -385,7 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv and argv[0] in delegated:  # the module owns its arguments, --help included
         try:
             return int(importlib.import_module(delegated[argv[0]]).main(argv[1:]) or 0)
-        except (KeyError, ValueError) as e:
+        except (KeyError, ValueError, OSError) as e:
             print(f"unicve-sim: error: {e}", file=sys.stderr)
             return 2
     parser = build_parser()
@@ -394,7 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     try:
         return args.func(args)
-    except (KeyError, ValueError) as e:  # bad task/driver names, bad actions: one clear line, no traceback
+    except (KeyError, ValueError, OSError) as e:  # bad names, actions, paths: one clear line, no traceback
         msg = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
         print(f"unicve-sim: error: {msg}", file=sys.stderr)
         return 2
