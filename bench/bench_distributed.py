@@ -15,8 +15,9 @@ a shared machine's load falls on all of them alike; the table gives each row's m
 the ratios against ``ParallelEnv(2)``. Worker start-up (the Ray actor importing the stack and building
 its simulator, up to the first batch) is timed apart, and so is each Ray worker's resident memory.
 
-Weight sync: the training actor (``TrainConfig()`` networks) in a Ray collector of 1 and of 2 workers;
-``update_policy_weights_()`` timed after each of ``--syncs`` batches, against the batch's own wall time.
+Learner and weight sync: a SAC ``Trainer`` (``TrainConfig()`` networks, its replay buffer) fed by a Ray
+collector of 1 and of 2 workers; after each of ``--syncs`` batches, ``--updates`` learner updates and then
+``update_policy_weights_()`` are timed, against the batch's own collection time.
 """
 
 from __future__ import annotations
@@ -91,40 +92,47 @@ def _rate(row: str, task: str, frames: int, seed: int, frames_per_batch: int) ->
             "worker_rss_mib": rss}
 
 
-def _weight_sync(workers: int, task: str, seed: int, frames_per_batch: int, syncs: int) -> dict[str, Any]:
-    """Seconds of ``update_policy_weights_()`` after each batch, and the batches' own seconds."""
-    import torch
+def _learner_and_sync(workers: int, task: str, seed: int, frames_per_batch: int, batches: int,
+                      updates: int) -> dict[str, Any]:
+    """A SAC trainer (``TrainConfig()`` networks) fed by a Ray collector of ``workers`` workers: after each
+    of ``batches`` batches, ``updates`` learner updates on the replay buffer, then
+    ``update_policy_weights_()``; the seconds of each part."""
+    import tempfile
 
-    from agents.rl.envs import action_spec
     from agents.scripts.config import TrainConfig
-    from agents.scripts.utils import init_lazy_modules, make_networks
+    from agents.scripts.train import Trainer
 
-    cfg = TrainConfig(task=task, algo="sac")
-    actor, qvalue = make_networks(cfg, action_spec())
-    init_lazy_modules(cfg, actor, qvalue)
-    n_params = sum(p.numel() for p in actor.parameters())
-    collector, _env = _collector(f"Ray, {workers} worker{'s' if workers > 1 else ''}", task, seed,
-                                 frames_per_batch, frames_per_batch * (syncs + 1), policy=actor)
-    sync_s, batch_s = [], []
-    try:
-        it = iter(collector)
-        next(it)
-        for _ in range(syncs):
-            t0 = time.perf_counter()
-            next(it)
-            batch_s.append(time.perf_counter() - t0)
-            with torch.no_grad():  # the learner's update: move the weights so a real change is sent
-                for p in actor.parameters():
-                    p.add_(1e-3)
-            t1 = time.perf_counter()
-            collector.update_policy_weights_()
-            sync_s.append(time.perf_counter() - t1)
-    finally:
-        collector.shutdown()
+    cfg = TrainConfig(task=task, algo="sac", batch_size=256)
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer(cfg, Path(tmp), progress=False)
+        n_params = sum(p.numel() for p in tr.actor.parameters())
+        collector, _env = _collector(f"Ray, {workers} worker{'s' if workers > 1 else ''}", task, seed,
+                                     frames_per_batch, frames_per_batch * (batches + 2), policy=tr.actor)
+        sync_s, batch_s, update_s = [], [], []
+        try:
+            it = iter(collector)
+            tr.rb.extend(next(it).reshape(-1))
+            tr.rb.extend(next(it).reshape(-1))  # two batches: more frames than one replay sample
+            for _ in range(batches):
+                t0 = time.perf_counter()
+                data = next(it)
+                batch_s.append(time.perf_counter() - t0)
+                tr.rb.extend(data.reshape(-1))
+                t1 = time.perf_counter()
+                for _ in range(updates):
+                    tr._update()
+                update_s.append((time.perf_counter() - t1) / updates)
+                t2 = time.perf_counter()
+                collector.update_policy_weights_()
+                sync_s.append(time.perf_counter() - t2)
+        finally:
+            collector.shutdown()
     med_sync, med_batch = statistics.median(sync_s), statistics.median(batch_s)
-    return {"workers": workers, "actor_parameters": n_params, "actor_bytes": 4 * n_params, "syncs": syncs,
+    return {"workers": workers, "actor_parameters": n_params, "actor_bytes": 4 * n_params, "batches": batches,
             "sync_s_median": med_sync, "sync_s_max": max(sync_s), "batch_s_median": med_batch,
-            "sync_fraction_of_batch": med_sync / (med_batch + med_sync), "sync_s": sync_s}
+            "sync_fraction_of_batch": med_sync / med_batch, "updates_per_batch_timed": updates,
+            "update_s_median": statistics.median(update_s), "replay_batch_size": cfg.batch_size,
+            "sync_s": sync_s, "update_s": update_s}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,13 +144,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=1200, help="timed frames per row and round")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (every row once a round)")
     ap.add_argument("--frames-per-batch", type=int, default=200, help="collector batch (split between Ray workers)")
-    ap.add_argument("--syncs", type=int, default=15, help="timed weight syncs per worker count")
+    ap.add_argument("--syncs", type=int, default=12, help="timed batches (updates + weight sync) per worker count")
+    ap.add_argument("--updates", type=int, default=20, help="learner updates timed after each of those batches")
     ap.add_argument("--seed", type=int, default=0, help="seed of every row's first episode")
-    ap.add_argument("--quick", action="store_true", help="a smoke run: 200 frames, 1 round, 3 syncs")
+    ap.add_argument("--quick", action="store_true", help="a smoke run: 200 frames, 1 round, 3 syncs, 3 updates")
     a = ap.parse_args(argv)
-    frames, rounds, syncs = (200, 1, 3) if a.quick else (a.frames, a.rounds, a.syncs)
-    for name, v in (("--frames", frames), ("--rounds", rounds), ("--syncs", syncs), ("--frames-per-batch",
-                                                                                    a.frames_per_batch)):
+    frames, rounds, syncs, updates = (200, 1, 3, 3) if a.quick else (a.frames, a.rounds, a.syncs, a.updates)
+    for name, v in (("--frames", frames), ("--rounds", rounds), ("--syncs", syncs), ("--updates", updates),
+                    ("--frames-per-batch", a.frames_per_batch)):
         if v < 1:
             ap.error(f"{name} must be >= 1, got {v}")
     if a.frames_per_batch % 2:
@@ -155,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     load_start = list(os.getloadavg())
     runs: list[dict[str, Any]] = []
     with ray_runtime(None, 2) as cluster:
+        sync = [_learner_and_sync(w, a.task, a.seed, a.frames_per_batch, syncs, updates) for w in (1, 2)]
+        for s in sync:
+            print(f"{s['workers']} worker(s): weight sync {1e3 * s['sync_s_median']:.1f} ms a batch, "
+                  f"update {1e3 * s['update_s_median']:.1f} ms", flush=True)
         for r in range(rounds):
             order = ROWS[r % len(ROWS):] + ROWS[: r % len(ROWS)]
             for row in order:
@@ -162,7 +175,6 @@ def main(argv: list[str] | None = None) -> int:
                 runs.append({"round": r, **res})
                 print(f"round {r} {row}: {res['frames_per_s']:.1f} frames/s (start {res['start_s']:.1f} s)",
                       flush=True)
-        sync = [_weight_sync(w, a.task, a.seed, a.frames_per_batch, syncs) for w in (1, 2)]
     by_row = {row: [x for x in runs if x["row"] == row] for row in ROWS}
     base = statistics.median(x["frames_per_s"] for x in by_row[BASELINE])
     rows = []
@@ -176,12 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     out = {"machine": machine_info(), "task": a.task, "observations": "state", "frames": frames, "rounds": rounds,
            "frames_per_batch": a.frames_per_batch, "seed": a.seed, "cluster": cluster,
            "load_average": {"start": load_start, "end": list(os.getloadavg())}, "rows": rows, "runs": runs,
-           "weight_sync": [{k: v for k, v in s.items() if k != "sync_s"} for s in sync],
-           "weight_sync_samples": {s["workers"]: s["sync_s"] for s in sync}}
+           "weight_sync": [{k: v for k, v in s.items() if k not in ("sync_s", "update_s")} for s in sync],
+           "weight_sync_samples": {s["workers"]: s["sync_s"] for s in sync},
+           "update_samples": {s["workers"]: s["update_s"] for s in sync}}
     print(markdown_table(rows, ["row", "frames_per_s_median", "frames_per_s_min", "frames_per_s_max",
                                 "vs_parallel_env_2", "start_s_median", "worker_rss_mib_median"]))
     print(markdown_table(out["weight_sync"], ["workers", "actor_parameters", "sync_s_median", "sync_s_max",
-                                              "batch_s_median", "sync_fraction_of_batch"]))
+                                              "batch_s_median", "sync_fraction_of_batch", "update_s_median"]))
     if a.json:
         atomic_write_json(a.json, out)
     return 0

@@ -130,3 +130,25 @@ def test_backend_config_and_cli_reject_bad_values():
     assert frames_by_worker(torch.Size([50]), 20, 1) == [20]
     with pytest.raises(ValueError, match="not \\(workers=3"):
         frames_by_worker(torch.Size([2, 30]), 60, 3)
+
+
+def test_each_ray_worker_seeds_its_environment_and_its_exploration_noise():
+    from agents.scripts.ray_backend import worker_env
+
+    env = worker_env(7, task="car_following")
+    try:
+        drawn = torch.rand(4)  # what the worker's policy would sample its noise from
+        torch.manual_seed(7)
+        assert torch.equal(drawn, torch.rand(4))
+        first = env.reset().select("ego_state", "actors")
+    finally:
+        env.close()
+    from agents.rl.envs import make_env
+
+    ref = make_env("car_following", seed=7)
+    try:
+        second = ref.reset().select("ego_state", "actors")  # the episode a ParallelEnv worker seeded 7 starts
+        assert all(torch.equal(first[k], second[k]) for k in ("ego_state", "actors"))
+    finally:
+        ref.close()
+

@@ -103,25 +103,33 @@ def ray_runtime(address: str | None, workers: int) -> Iterator[dict[str, Any]]:
                 ray.shutdown()
 
 
+def worker_env(seed: int, **env_kwargs: Any):
+    """A Ray worker's environment, built on the worker: ``make_env`` seeded with ``seed``, and the worker's
+    torch generator seeded too (the policy samples its exploration noise there; unseeded, every worker
+    process would draw the same noise)."""
+    import torch
+
+    from agents.rl.envs import make_env
+
+    torch.manual_seed(seed)
+    return make_env(seed=seed, **env_kwargs)
+
+
 def make_ray_collector(env_kwargs: dict[str, Any], policy, workers: int, frames_per_batch: int,
                        total_frames: int, init_random_frames: int, seed: int):
-    """torchrl's Ray collector: ``workers`` remote collectors, one environment each (``make_env(**env_kwargs)``
-    built on the worker), sync batches, worker ``i`` seeded with the ``i``-th seed of torchrl's chain from
-    ``seed`` (as ``ParallelEnv`` seeds its sub-environments). A module policy's weights are pushed once
-    before the first batch."""
+    """torchrl's Ray collector: ``workers`` remote collectors, one environment each, built on the worker
+    (:func:`worker_env`; worker ``i`` starts with seed ``seed + i``, as ``parallel_env``'s worker ``i``
+    does), sync batches. A module policy's weights are pushed once before the first batch."""
     import torch
     from torchrl.collectors import Collector
     from torchrl.envs.utils import ExplorationType
 
-    from agents.rl.envs import make_env
-
-    collector = Collector(functools.partial(make_env, **env_kwargs), policy=policy, backend="ray",
-                          num_collectors=workers, sync=True, frames_per_batch=frames_per_batch,
-                          total_frames=total_frames, init_random_frames=init_random_frames,
-                          exploration_type=ExplorationType.RANDOM,
+    makers = [functools.partial(worker_env, seed + i, **env_kwargs) for i in range(workers)]
+    collector = Collector(makers, policy=policy, backend="ray", num_collectors=workers, sync=True,
+                          frames_per_batch=frames_per_batch, total_frames=total_frames,
+                          init_random_frames=init_random_frames, exploration_type=ExplorationType.RANDOM,
                           backend_options={"remote_configs": dict(WORKER_RESOURCES)})
     try:
-        collector.set_seed(seed)
         if isinstance(policy, torch.nn.Module):  # a driver policy (benchmarks) has no weights to send
             collector.update_policy_weights_()
     except BaseException:
@@ -130,4 +138,4 @@ def make_ray_collector(env_kwargs: dict[str, Any], policy, workers: int, frames_
     return collector
 
 
-__all__ = ["INSTALL_HINT", "WORKER_RESOURCES", "make_ray_collector", "ray_installed", "ray_runtime"]
+__all__ = ["INSTALL_HINT", "WORKER_RESOURCES", "make_ray_collector", "ray_installed", "ray_runtime", "worker_env"]
