@@ -25,18 +25,18 @@ _INT = (numbers.Integral, np.integer)
 _BOOL = (bool, np.bool_)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
     try:
         return typing.get_type_hints(cls)
-    except Exception:  # an annotation that does not resolve at run time: check the ones that do
+    except Exception:  # noqa: BLE001 - an annotation that does not resolve at run time: check the rest
         out = {}
         for klass in reversed(cls.__mro__):
             mod = __import__(klass.__module__, fromlist=["_"]) if klass.__module__ != "builtins" else None
             for name, ann in getattr(klass, "__annotations__", {}).items():
                 try:
-                    out[name] = eval(ann, vars(mod)) if isinstance(ann, str) and mod else ann  # noqa: S307
-                except Exception:
+                    out[name] = eval(ann, vars(mod)) if isinstance(ann, str) and mod else ann
+                except Exception:  # noqa: BLE001
                     out.pop(name, None)
         return out
 

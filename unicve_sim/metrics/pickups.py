@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from unicve_sim.validation import check_fields
+
 
 @dataclass(frozen=True)
 class PickupConfig:
@@ -35,6 +37,7 @@ class PickupConfig:
     unneeded_stop_s: float = 3.0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         s0, s1 = (float(v) for v in self.bay_s)
         if not (math.isfinite(s0) and math.isfinite(s1) and s0 < s1):
             raise ValueError(f"bay_s must be finite and increasing, got {self.bay_s!r}")

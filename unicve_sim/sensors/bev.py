@@ -66,6 +66,8 @@ def _positive(name: str, value) -> float:
 
 def _cells(name: str, extent: float, cell: float) -> int:
     n = extent / cell
+    if not math.isfinite(n) or n > 1e6:
+        raise ValueError(f"{name}={extent!r} m is more than a million {cell!r} m cells")
     k = round(n)
     if k < 1 or abs(n - k) > 1e-6 * max(1.0, n):
         raise ValueError(f"{name}={extent!r} m must be a whole number of {cell!r} m cells")

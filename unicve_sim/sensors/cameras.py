@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from unicve_sim.sensors import pinhole
+from unicve_sim.validation import check_fields
 
 #: The left, centre and right views the pedestrian recogniser reads, in that order.
 PEDESTRIAN_VIEWS: tuple[str, str, str] = ("front_left", "front_wide", "front_right")
@@ -62,6 +63,7 @@ class CameraSpec:
     zfar: float = 300.0
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not isinstance(self.name, str) or not self.name or "/" in self.name:
             raise ValueError(f"camera name must be a non-empty string without '/', got {self.name!r}")
         pos = tuple(_finite(f"camera {self.name!r} position", p) for p in np.ravel(self.position))

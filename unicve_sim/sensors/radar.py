@@ -39,6 +39,7 @@ from unicve_sim.constants import (
     Semantic,
     semantic_of_geom_name,
 )
+from unicve_sim.validation import check_fields
 
 #: One detection. Angles in radians in the sensor frame (x along the boresight, y left, z up);
 #: ``radial_velocity`` is the range rate (m/s, negative = approaching); ``rcs`` in dBsm; ``body`` the
@@ -106,6 +107,7 @@ class RadarSpec:
     occlusion: bool = True
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if not isinstance(self.name, str) or not self.name or "/" in self.name:
             raise ValueError(f"radar name must be a non-empty string without '/', got {self.name!r}")
         pos = tuple(_number(f"radar {self.name!r} position", p) for p in np.ravel(self.position))
