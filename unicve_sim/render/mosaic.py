@@ -102,8 +102,8 @@ class MosaicConfig:
             raise ValueError(f"MosaicConfig.bev must be a BevSpec, got {self.bev!r}")
         w, h = self.frame_size
         if w % 16 or h % 8:
-            raise ValueError(f"mosaic frame {w}x{h} must be a multiple of 16x8 for h264 "
-                             f"(camera {self.camera_width}x{self.camera_height}, BEV panel {self.bev_panel_size})")
+            raise ValueError(f"mosaic frame {w}x{h} must be a multiple of 16x8 for h264 (camera_width x "
+                             f"camera_height {self.camera_width}x{self.camera_height}, BEV panel {self.bev_panel_size})")
 
     @property
     def bev_panel_size(self) -> tuple[int, int]:

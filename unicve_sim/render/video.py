@@ -40,7 +40,8 @@ class VideoConfig:
         if self.preset not in X264_PRESETS:
             raise ValueError(f"unknown x264 preset {self.preset!r}; valid: {', '.join(X264_PRESETS)}")
         if self.width % 16 or self.height % 8:
-            raise ValueError(f"video size {self.width}x{self.height} must be a multiple of 16x8 for h264")
+            raise ValueError(f"video size (width x height) {self.width}x{self.height} must be a multiple of 16x8 "
+                             f"for h264")
 
 
 def scene_option():

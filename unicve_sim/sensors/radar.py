@@ -123,7 +123,8 @@ class RadarSpec:
                   "elevation_noise_deg", "velocity_noise", "rcs_noise_db", "clutter_rate"):
             object.__setattr__(self, f, _number(f"radar {n!r} {f}", getattr(self, f), low=0.0))
         if self.half_fov_deg > 90.0 or self.near_half_fov_deg > 90.0 or self.half_fov_elevation_deg > 90.0:
-            raise ValueError(f"radar {n!r} half fields of view must be <= 90 deg, got {self.half_fov_deg!r}, "
+            raise ValueError(f"radar {n!r} half fields of view (half_fov_deg, near_half_fov_deg, "
+                             f"half_fov_elevation_deg) must be <= 90 deg, got {self.half_fov_deg!r}, "
                              f"{self.near_half_fov_deg!r}, {self.half_fov_elevation_deg!r}")
         if self.min_range >= self.max_range:
             raise ValueError(f"radar {n!r} min_range {self.min_range!r} must be below max_range {self.max_range!r}")
