@@ -148,6 +148,13 @@ def cmd_demo(args) -> int:
 
     if args.max_steps is not None and args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    import tasks
+
+    from agents.drivers import make_driver
+
+    tasks.task_class(args.task)  # bad names and seeds fail before anything is written
+    make_driver(args.driver)
+    episode_seeds(args.seed, 1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     video = out / "demo.mp4"
