@@ -244,7 +244,10 @@ def _save_poster(video: Path, png: Path, frames: int, fps: float) -> None:
         frame = np.frombuffer(next(gen), np.uint8).reshape(h, w, 3)
     finally:
         gen.close()
-    imageio.imwrite(png, frame)
+    from unicve_sim.io import atomic_path
+
+    with atomic_path(png) as tmp:
+        imageio.imwrite(tmp, frame)
 
 
 # -- vehicle report ---------------------------------------------------------------------------------------

@@ -255,7 +255,10 @@ def plot_curves(out: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 105)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from unicve_sim.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
 
 
