@@ -22,7 +22,8 @@ DRIVERS = ("expert", "no_interaction")
 LEGEND = ("Scored by CARLA leaderboard 1.0's rules (`unicve_sim.metrics`, checked rule by rule in "
           "`tests/test_carla_rules.py`): RC, penalty (with the outside-route-lanes factor) and DS are means over "
           "the episodes, DS sd their sample standard deviation, inf/km the leaderboard's sum over episodes of "
-          "each episode's penalised infractions per km driven, outside lanes % the mean share of the route "
+          "each episode's penalised infractions (LB1.0 and extension types, events excluded) per km driven "
+          "(episodes at RC 0 left out), outside lanes % the mean share of the route "
           "advanced outside the route lanes (an opposite lane, or off every lane). ext DS also charges the "
           "extension infractions (yield failure, missed pickup, unneeded stop, hard braking imposed).")
 #: the paper's order of the route's scenarios
