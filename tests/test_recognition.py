@@ -326,3 +326,100 @@ def test_shipped_checkpoint_recognises_and_reads_intention(tmp_path):
     assert np.allclose(est.region[:, Region.BUS_STOP], 1.0)
     # loose bound (shared CPUs); docs/recognition/results.md gives the measured time
     assert pi.timing(arrays["joints3d"][0], arrays["views2d"][0], arrays["visible"][0], platform[None], 5) < 0.5
+
+
+# ------------------------------------------------------------------------------- fast layers and protocol
+def _explicit_laplacians(graph, mask):
+    """Per-frame Laplacians (..., V, V) formed explicitly from the masked incidence (eqs. 8, 10)."""
+    return hg.hypergraph_laplacian(graph.incidence * mask.unsqueeze(-1), graph.weights())
+
+
+def test_channel_first_spatial_conv_equals_explicit_per_frame_laplacians():
+    from agents.recognition.models import SpatialHypergraphConv
+
+    torch.manual_seed(0)
+    for masked in (True, False):
+        conv = SpatialHypergraphConv(6, 5, masked=masked, attention=False).eval()
+        with torch.no_grad():
+            conv.limb.weights.raw.uniform_(-1.0, 1.0)
+            conv.adjacent.weights.raw.uniform_(-1.0, 1.0)
+            conv.theta.bn.bn.running_mean.uniform_(-0.5, 0.5)
+        x = torch.randn(2, 3, 4, 25, 6)  # channel-last (B, P, T, V, C)
+        mask = (torch.rand(2, 3, 4, 25) > 0.5).float()
+        with torch.no_grad():
+            full = torch.ones_like(mask)
+            gl = _explicit_laplacians(conv.limb, mask if masked else full)
+            gj = _explicit_laplacians(conv.adjacent, mask if masked else full)
+            want = torch.relu(conv.theta(torch.cat([x, gl @ x, gj @ x], -1)) + conv.res(x))
+            got = conv(x.permute(4, 1, 2, 0, 3).contiguous(), mask.permute(1, 2, 0, 3).contiguous())
+        torch.testing.assert_close(got.permute(3, 1, 2, 4, 0), want, atol=1e-5, rtol=1e-5)
+
+
+def test_channel_first_temporal_conv_equals_explicit_laplacians():
+    from agents.recognition.models import TemporalHypergraphConv
+
+    torch.manual_seed(1)
+    conv = TemporalHypergraphConv(4, 6, num_frames=8, num_views=3, windows=(3, 5)).eval()
+    with torch.no_grad():
+        for g in conv.graphs:
+            g.weights.raw.uniform_(-1.0, 1.0)
+    x = torch.randn(2, 3, 8, 25, 4)
+    with torch.no_grad():
+        terms = [x] + [torch.einsum("pts,bpsvc->bptvc", g(), x) for g in conv.graphs]
+        want = torch.relu(conv.theta(torch.cat(terms, -1)) + conv.res(x))
+        got = conv(x.permute(4, 1, 2, 0, 3).contiguous())
+    torch.testing.assert_close(got.permute(3, 1, 2, 4, 0), want, atol=1e-5, rtol=1e-5)
+
+
+def test_view_grouped_batches_cover_every_row_once():
+    from agents.recognition.train import epoch_batches
+
+    rng = np.random.default_rng(0)
+    groups = rng.integers(0, 3, size=50)
+    order = rng.permutation(50)
+    batches = epoch_batches(order, 8, groups, np.random.default_rng(1))
+    assert sorted(np.concatenate(batches).tolist()) == list(range(50))
+    assert all(len(set(groups[b].tolist())) == 1 and len(b) <= 8 for b in batches)
+    again = epoch_batches(rng.permutation(50), 8, groups, np.random.default_rng(2))
+    assert len(again) == len(batches) == sum(-(-int((groups == g).sum()) // 8) for g in range(3))
+    assert [b.tolist() for b in epoch_batches(order, 8)][0] == order[:8].tolist()
+    with pytest.raises(ValueError, match="generator"):
+        epoch_batches(order, 8, groups)
+
+
+def test_training_on_a_subset_of_views_updates_only_their_input_statistics():
+    model = build_model(ModelConfig(name="hgnn_mstf", num_frames=8, width=8)).train()
+    x = torch.randn(4, 7, 4, 8, 25)
+    mask = (torch.rand(4, 4, 8, 25) > 0.3).float()
+    mask[:, 0] = 0.0  # nobody in view 0
+    before = model.embed.norm.norm.running_mean.clone()
+    model(x * mask[:, None], mask).sum().backward()
+    after = model.embed.norm.norm.running_mean.reshape(4, -1)
+    assert torch.equal(after[0], before.reshape(4, -1)[0])
+    assert not torch.equal(after[1:], before.reshape(4, -1)[1:])
+
+
+def test_early_stopping_keeps_the_best_validation_epoch(tmp_path):
+    data = _tiny_set(n=16, seed=4)
+    val = _tiny_set(n=8, seed=5)
+    cfg = ModelConfig(name="mlp", num_frames=8, width=8, mlp_hidden=16)
+    tcfg = TrainConfig(epochs=30, batch_size=8, lr=0.05, patience=2, group_by_views=True)
+    res = train(data, None, cfg, tcfg, tmp_path / "r", progress=False, val_set=val)
+    vals = [h["val_acc"] for h in res.history]
+    assert res.best_val_accuracy == max(vals) and vals[res.best_epoch - 1] == max(vals)
+    assert len(res.history) == len(vals) and len(vals) - res.best_epoch == 2 < 30 - res.best_epoch
+    from agents.recognition.train import accuracy
+
+    assert accuracy(res.model, val) == pytest.approx(res.best_val_accuracy)
+    _, _, bundle = load_bundle(tmp_path / "r" / "model.pt")
+    assert bundle["best_epoch"] == res.best_epoch
+
+
+def test_validation_subjects_come_from_the_training_subjects():
+    from agents.recognition.experiments import validation_rows
+
+    arrays = {"subject": np.repeat(np.arange(10), 3)}
+    train_rows = np.flatnonzero(arrays["subject"] % 2 == 0)  # subjects 0, 2, 4, 6, 8
+    fit, val = validation_rows(arrays, train_rows, 2)
+    assert set(arrays["subject"][val]) == {2, 6} and set(arrays["subject"][fit]) == {0, 4, 8}
+    assert len(fit) + len(val) == len(train_rows)

@@ -51,8 +51,14 @@ def _eval(a: argparse.Namespace) -> int:
 def _experiments(a: argparse.Namespace) -> int:
     from agents.recognition.experiments import ExperimentConfig, run_experiments
 
+    import dataclasses
+
     cfg = ExperimentConfig.quick() if a.quick else ExperimentConfig()
-    run_experiments(cfg, out_dir=a.out, docs_dir=a.docs, jobs=a.jobs, progress=not a.no_progress)
+    overrides = {k: (tuple(v) if isinstance(v, list) else v) for k, v in
+                 (("models", a.models), ("protocols", a.protocols), ("seeds", a.seeds), ("widths", a.widths),
+                  ("lrs", a.lrs), ("max_epochs", a.max_epochs), ("patience", a.patience)) if v is not None}
+    run_experiments(dataclasses.replace(cfg, **overrides), out_dir=a.out, docs_dir=a.docs, jobs=a.jobs,
+                    progress=not a.no_progress)
     return 0
 
 
@@ -107,12 +113,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the confusion matrix plot (PNG) here (default: none)")
     e.set_defaults(func=_eval)
 
-    x = sub.add_parser("experiments", help="the full results table: 3 seeds x 2 splits x all models")
+    x = sub.add_parser("experiments", help="the results table: validation-tuned, early-stopped, 3 seeds x 2 splits x all models")
     x.add_argument("--out", default="out/recognition", metavar="DIR",
                    help="datasets and run directories (default: %(default)s)")
     x.add_argument("--docs", default="docs/recognition", metavar="DIR",
                    help="results.json, results.md and plots (default: %(default)s)")
-    x.add_argument("--jobs", type=int, default=2, help="runs in parallel, one thread each (default: %(default)s)")
+    x.add_argument("--jobs", type=int, default=1, help="runs in parallel, one thread each (default: %(default)s)")
+    x.add_argument("--models", nargs="+", choices=MODEL_NAMES, default=None,
+                   help="models to compare (default: all)")
+    x.add_argument("--protocols", nargs="+", choices=("cross_subject", "cross_view"), default=None,
+                   help="splits (default: both)")
+    x.add_argument("--seeds", nargs="+", type=int, default=None, help="training seeds (default: 0 1 2)")
+    x.add_argument("--widths", nargs="+", type=int, default=None, help="width grid (default: 16 32)")
+    x.add_argument("--lrs", nargs="+", type=float, default=None, help="learning-rate grid (default: 0.05 0.1)")
+    x.add_argument("--max-epochs", type=int, default=None, help="epochs at most per run (default: 60)")
+    x.add_argument("--patience", type=int, default=None,
+                   help="early stop after this many epochs without a better validation accuracy (default: 10)")
     x.add_argument("--quick", action="store_true",
                    help="tiny sizes, to check the pipeline end to end (default: the full sizes)")
     x.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")

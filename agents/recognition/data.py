@@ -165,8 +165,17 @@ class TensorSet:
             raise ValueError(f"batch_size must be positive, got {batch_size!r}")
         idx = np.arange(len(self)) if order is None else np.asarray(order)
         for s in range(0, len(idx), batch_size):
-            b = torch.as_tensor(idx[s: s + batch_size])
-            yield self.x[b], self.mask[b], self.y[b]
+            yield self.take(idx[s: s + batch_size])
+
+    def take(self, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Inputs, masks and labels of ``rows``."""
+        r = torch.as_tensor(np.asarray(rows))
+        return self.x[r], self.mask[r], self.y[r]
+
+    def view_patterns(self) -> np.ndarray:
+        """(N,) code of the set of views in which each sequence has any observed joint (bit p: view p)."""
+        seen = (self.mask.amax(dim=(2, 3)) > 0).numpy()
+        return (seen * (1 << np.arange(seen.shape[1]))).sum(axis=1)
 
     def subset(self, rows: np.ndarray) -> TensorSet:
         r = torch.as_tensor(np.asarray(rows))

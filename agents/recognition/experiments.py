@@ -1,9 +1,12 @@
 """The recogniser's results table, the intention experiment and the shipped checkpoint, each one command.
 
-``run_experiments`` generates the skeleton dataset, trains every model (HGNN-MSTF, HGNN-SPA, HGNN-TEM,
-ST-GCN, MLP) with 3 seeds on both protocols (cross-subject, cross-view) in the same harness, and writes
-``docs/recognition/results.json``, ``results.md`` and the confusion matrices. Runs are resumable: a
-finished run is read back, an interrupted one continues from its checkpoint.
+``run_experiments`` generates the skeleton dataset and compares every model (HGNN-MSTF, HGNN-SPA,
+HGNN-TEM, ST-GCN, MLP) under one protocol (``ExperimentConfig``): a validation split by subject inside
+each split's training subjects, the same small grid of (width, lr) per model, early stopping on the
+validation accuracy, the chosen setting trained with 3 seeds, the test split evaluated once per run
+at the end. It writes ``docs/recognition/results.json``, ``results.md``, learning curves and the
+confusion matrices. Runs are resumable: a finished run is read back, an interrupted one continues
+from its checkpoint.
 
 ``intention_experiment`` stages scenes for context-dependent intention: the generator cannot place its
 subject in the town (it stages in front of the bus on bare ground), so each recorded sequence is given
@@ -41,11 +44,19 @@ PROTOCOL_LABELS = {"cross_subject": "cross-subject", "cross_view": "cross-view"}
 
 @dataclasses.dataclass(frozen=True)
 class ExperimentConfig:
-    """Sizes of the results table, chosen so the whole table trains in ~30-40 min on 2 shared cores.
+    """The results table's protocol: the same for every model.
 
     Dataset: ``samples`` sequences (balanced over 8 classes) of ``subjects`` subjects, 40 frames at 10 Hz,
     generator seed ``data_seed``, with the generator's default noise, dropout, night and occluders.
-    Every model: ``epochs`` epochs, batch ``batch_size``, width ``width`` (twice that in the last layer).
+
+    Protocol, per split (cross-subject, cross-view): every ``val_every``-th subject among the split's
+    training subjects is held out as the validation set (by subject, inside the training rows); each
+    model is trained once per point of the same grid (``widths`` x ``lrs``, seed ``seeds[0]``) for at
+    most ``max_epochs`` epochs, keeping the weights of its best validation epoch and stopping after
+    ``patience`` epochs without a better one; the grid point with the best validation accuracy is
+    trained with every seed, and only then is the test split evaluated, once per run. Batches group
+    sequences by the views they are seen in, for every model alike; no data augmentation for any model.
+    For the MLP ``width`` sets the hidden layer size (``mlp_per_width`` x width).
     """
 
     samples: int = 1600
@@ -54,50 +65,71 @@ class ExperimentConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     models: tuple[str, ...] = MODEL_NAMES
     protocols: tuple[str, ...] = PROTOCOLS
-    epochs: int = 12
+    max_epochs: int = 60
+    patience: int = 10
     batch_size: int = 32
-    width: int = 16
-    lr: float = 0.05
+    widths: tuple[int, ...] = (16, 32)
+    lrs: tuple[float, ...] = (0.05, 0.1)
+    val_every: int = 4
+    mlp_per_width: int = 8
     timing_repeats: int = 50
 
     def __post_init__(self) -> None:
-        check_fields(self)
         for m in self.models:
             if m not in MODEL_NAMES:
                 raise ValueError(f"unknown model {m!r}; valid: {', '.join(MODEL_NAMES)}")
         for p in self.protocols:
             if p not in PROTOCOLS:
                 raise ValueError(f"unknown protocol {p!r}; valid: {', '.join(PROTOCOLS)}")
-        if not self.seeds:
-            raise ValueError("at least one seed is needed")
+        for f in ("seeds", "widths", "lrs", "models", "protocols"):
+            if not getattr(self, f):
+                raise ValueError(f"ExperimentConfig.{f} must not be empty")
+        for f in ("max_epochs", "batch_size", "val_every", "samples", "subjects", "mlp_per_width"):
+            if not (isinstance(getattr(self, f), int) and getattr(self, f) > 0):
+                raise ValueError(f"ExperimentConfig.{f} must be a positive int, got {getattr(self, f)!r}")
+        if self.val_every < 2:
+            raise ValueError(f"ExperimentConfig.val_every must be at least 2 (some subjects train), got {self.val_every!r}")
 
     @classmethod
     def quick(cls) -> ExperimentConfig:
         """A tiny end-to-end check of the pipeline (numbers meaningless)."""
-        return cls(samples=96, subjects=8, seeds=(0, 1), epochs=1, timing_repeats=3)
+        return cls(samples=96, subjects=8, seeds=(0, 1), max_epochs=2, patience=1, widths=(8,), lrs=(0.05,),
+                   timing_repeats=3)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def grid(self) -> list[tuple[int, float]]:
+        return [(w, lr) for w in self.widths for lr in self.lrs]
 
-def ensure_dataset(out_dir: Path, samples: int, seed: int, subjects: int) -> Path:
+
+def validation_rows(arrays: dict[str, np.ndarray], train_rows: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """(fit rows, validation rows): every ``every``-th subject of the training rows validates."""
+    subjects = np.unique(arrays["subject"][train_rows])
+    val_subjects = subjects[every - 1::every]
+    is_val = np.isin(arrays["subject"][train_rows], val_subjects)
+    return train_rows[~is_val], train_rows[is_val]
+
+
+def ensure_dataset(out_dir: Path, samples: int, seed: int, subjects: int, **options: Any) -> Path:
     """Generate the dataset unless an identical one is already there."""
     from unicve_sim.datasets.skeletons import META_NAME, generate_skeleton_dataset
 
     meta_path = out_dir / META_NAME
     if meta_path.is_file():
         cfg = json.loads(meta_path.read_text()).get("config", {})
-        if cfg.get("samples") == samples and cfg.get("seed") == seed and cfg.get("subjects") == subjects:
+        if cfg.get("samples") == samples and cfg.get("seed") == seed and cfg.get("subjects") == subjects \
+                and all(cfg.get(k) == v for k, v in options.items()):
             return out_dir
-    generate_skeleton_dataset(out_dir, samples=samples, seed=seed, subjects=subjects)
+    generate_skeleton_dataset(out_dir, samples=samples, seed=seed, subjects=subjects, **options)
     return out_dir
 
 
 def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
-    """One training run (in a worker process): train or resume, evaluate on the protocol's test rows."""
+    """One training run: train (or read back) with validation-based early stopping; test only if asked."""
     import torch
 
-    from agents.recognition.data import load_dataset, split_rows, tensor_set
+    from agents.recognition.data import load_dataset, tensor_set
     from agents.recognition.evaluate import evaluate
     from agents.recognition.models import ModelConfig, parameter_count
     from agents.recognition.train import FINAL, TrainConfig, load_bundle, train
@@ -106,12 +138,13 @@ def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
     run_dir = Path(spec["run_dir"])
     icfg = InputConfig()
     arrays, meta = load_dataset(spec["data"])
-    train_rows, test_rows = split_rows(arrays, meta, spec["protocol"])
-    te = tensor_set(arrays, test_rows, icfg)
     classes = list(meta["classes"])
+    width = spec["width"]
+    extra = {"mlp_hidden": spec["mlp_per_width"] * width} if spec["model"] == "mlp" else {}
     mcfg = ModelConfig(name=spec["model"], in_channels=icfg.in_channels, num_views=icfg.num_views,
-                       num_frames=int(arrays["joints3d"].shape[1]), num_classes=len(classes), width=spec["width"])
-    tcfg = TrainConfig(epochs=spec["epochs"], batch_size=spec["batch_size"], lr=spec["lr"], seed=spec["seed"])
+                       num_frames=int(arrays["joints3d"].shape[1]), num_classes=len(classes), width=width, **extra)
+    tcfg = TrainConfig(epochs=spec["max_epochs"], batch_size=spec["batch_size"], lr=spec["lr"], seed=spec["seed"],
+                       patience=spec["patience"], group_by_views=True)
     t0 = time.perf_counter()
     final = run_dir / FINAL
     bundle = None
@@ -120,23 +153,54 @@ def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
         if bundle.get("train_config") != tcfg.to_dict() or bundle.get("model_config") != mcfg.to_dict():
             bundle = None
     if bundle is None:
-        tr = tensor_set(arrays, train_rows, icfg)
-        res = train(tr, te, mcfg, tcfg, run_dir, icfg, classes, progress=False,
+        fit = tensor_set(arrays, np.asarray(spec["fit_rows"]), icfg)
+        val = tensor_set(arrays, np.asarray(spec["val_rows"]), icfg)
+        res = train(fit, None, mcfg, tcfg, run_dir, icfg, classes, progress=False, val_set=val,
                     meta={"protocol": spec["protocol"], "data": spec["data"]})
-        model, history = res.model, res.history
+        model, history, best_epoch, best_val = res.model, res.history, res.best_epoch, res.best_val_accuracy
     else:
-        history = bundle["history"]
-    ev = evaluate(model, te, classes)
-    return {"model": spec["model"], "protocol": spec["protocol"], "seed": spec["seed"], "accuracy": ev["accuracy"],
-            "confusion": ev["confusion"], "per_class_accuracy": ev["per_class_accuracy"],
-            "train_rows": len(train_rows), "test_rows": len(test_rows), "parameters": parameter_count(model),
-            "train_seconds": float(sum(h["seconds"] for h in history)),
-            "final_train_acc": float(history[-1]["train_acc"]), "wall_seconds": time.perf_counter() - t0,
-            "trained_now": bundle is None, "run_dir": str(run_dir)}
+        history, best_epoch, best_val = bundle["history"], bundle["best_epoch"], bundle["best_val_accuracy"]
+    out = {k: spec[k] for k in ("model", "protocol", "seed", "width", "lr", "stage")}
+    out.update({"best_epoch": best_epoch, "val_accuracy": best_val, "epochs_run": len(history),
+                "history": history, "fit_rows": len(spec["fit_rows"]), "val_rows": len(spec["val_rows"]),
+                "parameters": parameter_count(model), "train_seconds": float(sum(h["seconds"] for h in history)),
+                "wall_seconds": time.perf_counter() - t0, "trained_now": bundle is None, "run_dir": str(run_dir)})
+    if spec["stage"] == "final":  # the test split, once, with the weights the validation set chose
+        te = tensor_set(arrays, np.asarray(spec["test_rows"]), icfg)
+        ev = evaluate(model, te, classes)
+        out.update({"accuracy": ev["accuracy"], "confusion": ev["confusion"],
+                    "per_class_accuracy": ev["per_class_accuracy"], "test_rows": len(spec["test_rows"])})
+    return out
 
 
-def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -> dict[str, dict[str, float]]:
-    """Parameters and CPU seconds per sequence (batch 1, one thread) of each architecture."""
+def _run_all(specs: list[dict[str, Any]], jobs: int, bar) -> list[dict[str, Any]]:
+    if jobs == 1:
+        out = []
+        for spec in specs:
+            out.append(_run_one(spec))
+            bar.update(1)
+        return out
+    import multiprocessing as mp
+
+    env_threads = os.environ.get("OMP_NUM_THREADS")
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_run_one, spec) for spec in specs]
+            out = []
+            for f in as_completed(futures):
+                out.append(f.result())
+                bar.update(1)
+            return out
+    finally:
+        if env_threads is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = env_threads
+
+
+def _timing(models: tuple[str, ...], data_dir: Path, widths: dict[str, int], repeats: int) -> dict[str, dict[str, float]]:
+    """Parameters and CPU seconds per sequence (batch 1, one thread) of each architecture at its width."""
     import torch
 
     from agents.recognition.data import load_dataset, tensor_set
@@ -150,14 +214,13 @@ def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -
     out = {}
     for name in models:
         torch.manual_seed(0)
+        extra = {"mlp_hidden": widths[f"{name}_mlp_hidden"]} if name == "mlp" else {}
         model = build_model(ModelConfig(name=name, in_channels=icfg.in_channels, num_views=icfg.num_views,
                                         num_frames=int(arrays["joints3d"].shape[1]),
-                                        num_classes=len(meta["classes"]), width=width)).eval()
-        out[name] = {"parameters": parameter_count(model),
+                                        num_classes=len(meta["classes"]), width=widths[name], **extra)).eval()
+        out[name] = {"parameters": parameter_count(model), "width": widths[name],
                      "cpu_ms_per_sequence": 1e3 * inference_time(model, one.x[:1], one.mask[:1], repeats),
-                     "cpu_ms_per_sequence_batch8": 1e3 * inference_time(model, one.x, one.mask, repeats) / 8,
-                     "wall_ms_per_sequence": 1e3 * inference_time(model, one.x[:1], one.mask[:1], repeats,
-                                                                  clock="wall")}
+                     "cpu_ms_per_sequence_batch8": 1e3 * inference_time(model, one.x, one.mask, repeats) / 8}
         traced = TracedRecogniser(model)
         torch.set_num_threads(1)
         out[name]["cpu_ms_per_sequence_traced"] = 1e3 * median_time(
@@ -166,11 +229,12 @@ def _timing(models: tuple[str, ...], data_dir: Path, width: int, repeats: int) -
 
 
 def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | Path = "out/recognition",
-                    docs_dir: str | Path = "docs/recognition", jobs: int = 2, progress: bool = True,
+                    docs_dir: str | Path = "docs/recognition", jobs: int = 1, progress: bool = True,
                     intention: bool = True) -> dict[str, Any]:
-    """Train and evaluate the whole table; write results.json, results.md and confusion plots."""
+    """Tune on validation, train every seed, test once; write results.json, results.md and plots."""
     from tqdm import tqdm
 
+    from agents.recognition.data import load_dataset, split_rows
     from agents.recognition.evaluate import plot_confusion
 
     if jobs <= 0:
@@ -178,44 +242,44 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
     out, docs = Path(out_dir), Path(docs_dir)
     t_start = time.perf_counter()
     data_dir = ensure_dataset(out / f"data_{cfg.samples}_s{cfg.data_seed}", cfg.samples, cfg.data_seed, cfg.subjects)
-    specs = [{"data": str(data_dir), "protocol": p, "model": m, "seed": s, "epochs": cfg.epochs,
-              "batch_size": cfg.batch_size, "width": cfg.width, "lr": cfg.lr,
-              "run_dir": str(out / "runs" / f"{cfg.samples}_s{cfg.data_seed}" / p / m / f"seed{s}")}
-             for s in cfg.seeds for p in cfg.protocols for m in cfg.models]
-    # the slowest runs first keeps both workers busy to the end
-    cost = {"hgnn_mstf": 5, "stgcn": 2, "hgnn_spa": 2, "hgnn_tem": 1, "mlp": 0}
-    specs.sort(key=lambda s: -cost[s["model"]])
-    runs: list[dict[str, Any]] = []
-    bar = tqdm(total=len(specs), desc="recognition runs", unit="run", disable=not progress)
-    if jobs == 1:
-        for spec in specs:
-            runs.append(_run_one(spec))
-            bar.update(1)
-    else:
-        import multiprocessing as mp
+    arrays, meta = load_dataset(data_dir)
+    classes = list(meta["classes"])
+    rows = {}
+    for p in cfg.protocols:
+        train_rows, test_rows = split_rows(arrays, meta, p)
+        fit, val = validation_rows(arrays, train_rows, cfg.val_every)
+        rows[p] = {"fit": fit.tolist(), "val": val.tolist(), "test": test_rows.tolist()}
+    base = {"data": str(data_dir), "max_epochs": cfg.max_epochs, "patience": cfg.patience,
+            "batch_size": cfg.batch_size, "mlp_per_width": cfg.mlp_per_width}
 
-        env_threads = os.environ.get("OMP_NUM_THREADS")
-        os.environ["OMP_NUM_THREADS"] = "1"
-        try:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-                futures = [pool.submit(_run_one, spec) for spec in specs]
-                for f in as_completed(futures):
-                    r = f.result()
-                    runs.append(r)
-                    bar.update(1)
-                    bar.set_postfix_str(f"{r['model']}/{r['protocol']}/s{r['seed']}: {r['accuracy']:.3f}")
-        finally:
-            if env_threads is None:
-                os.environ.pop("OMP_NUM_THREADS", None)
-            else:
-                os.environ["OMP_NUM_THREADS"] = env_threads
+    def spec(p: str, m: str, seed: int, width: int, lr: float, stage: str) -> dict[str, Any]:
+        return {**base, "protocol": p, "model": m, "seed": seed, "width": width, "lr": lr, "stage": stage,
+                "fit_rows": rows[p]["fit"], "val_rows": rows[p]["val"], "test_rows": rows[p]["test"],
+                "run_dir": str(out / "runs" / f"{cfg.samples}_s{cfg.data_seed}" / p / m / f"w{width}_lr{lr:g}_seed{seed}")}
+
+    grid = cfg.grid()
+    tuning = [spec(p, m, cfg.seeds[0], w, lr, "tune") for p in cfg.protocols for m in cfg.models for w, lr in grid]
+    bar = tqdm(total=len(tuning) + len(cfg.protocols) * len(cfg.models) * len(cfg.seeds), desc="recognition runs",
+               unit="run", disable=not progress)
+    tuned = _run_all(tuning, jobs, bar)
+    chosen: dict[str, dict[str, dict[str, Any]]] = {p: {} for p in cfg.protocols}
+    for p in cfg.protocols:
+        for m in cfg.models:
+            cands = [r for r in tuned if r["protocol"] == p and r["model"] == m]
+            cands.sort(key=lambda r: grid.index((r["width"], r["lr"])))
+            best = max(cands, key=lambda r: r["val_accuracy"])  # first grid point wins a tie
+            chosen[p][m] = {"width": best["width"], "lr": best["lr"],
+                            "grid": [{"width": r["width"], "lr": r["lr"], "val_accuracy": r["val_accuracy"],
+                                      "best_epoch": r["best_epoch"], "epochs_run": r["epochs_run"]} for r in cands]}
+    finals = [spec(p, m, s, chosen[p][m]["width"], chosen[p][m]["lr"], "final")
+              for p in cfg.protocols for m in cfg.models for s in cfg.seeds]
+    runs = _run_all(finals, jobs, bar)  # the seed-0 final run reads back its tuning run's weights
     bar.close()
     train_wall = time.perf_counter() - t_start
-    timing = _timing(cfg.models, data_dir, cfg.width, cfg.timing_repeats)
-    from unicve_sim.datasets.skeletons import load_skeleton_dataset
-
-    _, meta = load_skeleton_dataset(data_dir)
-    classes = list(meta["classes"])
+    widths = {m: chosen[cfg.protocols[0]][m]["width"] for m in cfg.models}
+    if "mlp" in cfg.models:
+        widths["mlp_mlp_hidden"] = cfg.mlp_per_width * widths["mlp"]
+    timing = _timing(cfg.models, data_dir, widths, cfg.timing_repeats)
     table: dict[str, dict[str, Any]] = {}
     plots = {}
     for p in cfg.protocols:
@@ -224,16 +288,23 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
             rs = sorted((r for r in runs if r["protocol"] == p and r["model"] == m), key=lambda r: r["seed"])
             acc = np.array([r["accuracy"] for r in rs])
             conf = np.sum([np.array(r["confusion"]) for r in rs], axis=0)
-            table[p][m] = {"accuracy_mean": float(acc.mean()), "accuracy_std": float(acc.std(ddof=1)) if len(acc) > 1 else 0.0,
+            table[p][m] = {"accuracy_mean": float(acc.mean()),
+                           "accuracy_std": float(acc.std(ddof=1)) if len(acc) > 1 else 0.0,
                            "accuracies": acc.tolist(), "seeds": [r["seed"] for r in rs],
-                           "train_rows": rs[0]["train_rows"], "test_rows": rs[0]["test_rows"],
+                           "val_accuracies": [r["val_accuracy"] for r in rs],
+                           "best_epochs": [r["best_epoch"] for r in rs], "epochs_run": [r["epochs_run"] for r in rs],
+                           "fit_rows": rs[0]["fit_rows"], "val_rows": rs[0]["val_rows"], "test_rows": rs[0]["test_rows"],
+                           "parameters": rs[0]["parameters"], "chosen": chosen[p][m],
                            "confusion_summed_over_seeds": conf.tolist(),
                            "train_seconds_mean": float(np.mean([r["train_seconds"] for r in rs])),
-                           "final_train_acc_mean": float(np.mean([r["final_train_acc"] for r in rs]))}
+                           "best_epoch_train_acc_mean": float(np.mean([r["history"][r["best_epoch"] - 1]["train_acc"]
+                                                                       for r in rs]))}
             path = docs / "confusion" / f"{p}_{m}.png"
             plot_confusion(conf, classes, path, f"{MODEL_LABELS[m]}, {PROTOCOL_LABELS[p]} (sum over {len(rs)} seeds): "
                                                 f"{acc.mean():.3f} +- {table[p][m]['accuracy_std']:.3f}")
             plots[f"{p}/{m}"] = str(path)
+        plots[f"{p}/curves"] = str(plot_curves([r for r in runs if r["protocol"] == p], docs / "curves" / f"{p}.png",
+                                               PROTOCOL_LABELS[p]))
     result = {"config": cfg.to_dict(), "dataset": {"dir": str(data_dir), "seed": cfg.data_seed,
                                                    "samples": cfg.samples, "subjects": cfg.subjects,
                                                    "frames": meta["frames"], "fps": meta["fps"],
@@ -241,8 +312,11 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
                                                    "splits": meta["splits"], "generator_config": meta["config"]},
               "classes": classes, "table": table, "models": timing, "plots": plots,
               "training_wall_seconds": train_wall,
-              "runs_trained_in_this_invocation": int(sum(r["trained_now"] for r in runs)),
-              "sum_of_run_training_seconds": float(sum(r["train_seconds"] for r in runs)),
+              "runs_trained_in_this_invocation": int(sum(r["trained_now"] for r in tuned + runs)),
+              "sum_of_run_training_seconds": float(sum(r["train_seconds"] for r in tuned)
+                                                   + sum(r["train_seconds"] for r in runs if r["seed"] != cfg.seeds[0])),
+              "tuning_runs": sorted(({k: v for k, v in r.items() if k != "history"} for r in tuned),
+                                    key=lambda r: (r["protocol"], r["model"], r["width"], r["lr"])),
               "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"]))}
     if intention:
         from agents.recognition.intent import default_checkpoint
@@ -255,6 +329,43 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
     return result
 
 
+def plot_curves(runs: list[dict[str, Any]], path: Path, title: str) -> Path:
+    """Validation (solid) and training (dotted) accuracy per epoch of every final run."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from unicve_sim.io import atomic_path
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
+    colours = {}
+    for r in sorted(runs, key=lambda r: (r["model"], r["seed"])):
+        h = r["history"]
+        ep = [row["epoch"] for row in h]
+        c = colours.setdefault(r["model"], f"C{len(colours)}")
+        label = f"{MODEL_LABELS[r['model']]} (w{r['width']}, lr {r['lr']:g})" if r["seed"] == min(
+            q["seed"] for q in runs if q["model"] == r["model"]) else None
+        ax.plot(ep, [row["val_acc"] for row in h], color=c, lw=1.2, label=label)
+        ax.plot(ep, [row["train_acc"] for row in h], color=c, lw=0.8, ls=":")
+        ax.plot([r["best_epoch"]], [r["val_accuracy"]], "o", color=c, ms=3)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("accuracy")
+    ax.set_title(f"{title}: validation (solid, dot = kept epoch) and training (dotted)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+    return path
+
+
 def _fmt_pct(mean: float, std: float) -> str:
     return f"{100 * mean:.1f} +- {100 * std:.1f}"
 
@@ -262,6 +373,7 @@ def _fmt_pct(mean: float, std: float) -> str:
 def results_markdown(result: dict[str, Any]) -> str:
     cfg = result["config"]
     ds = result["dataset"]
+    protos = cfg["protocols"]
     lines = ["# Pedestrian behaviour recognition: results", "",
              ("Generated by `unicve-sim recognise experiments` (agents/recognition/experiments.py). These numbers are on "
              "the simulator's own 8-class skeleton dataset; they are not comparable with NTU RGB+D results."), "",
@@ -271,40 +383,52 @@ def results_markdown(result: dict[str, Any]) -> str:
              f"Cross-subject: test subjects {ds['splits']['cross_subject']['test_subjects'][:6]}... (odd ids); "
              f"cross-view: train bearing buckets {ds['splits']['cross_view']['train_views']}, test "
              f"{ds['splits']['cross_view']['test_views']}."), "",
-             (f"Training (same harness for every model): SGD momentum 0.9, weight decay 4e-4, lr {cfg['lr']} with one "
-             f"warm-up epoch then cosine decay, {cfg['epochs']} epochs, batch {cfg['batch_size']}, width {cfg['width']} "
-             f"(x2 in the last layer), one CPU thread per run, seeds {cfg['seeds']}. Accuracy on the test rows "
-             f"after the last epoch (no model selection on the test set); mean +- sample std over seeds."), "",
-             "| model | " + " | ".join(f"{PROTOCOL_LABELS[p]} acc. (%)" for p in cfg["protocols"]) +
-             " | parameters | CPU ms / sequence (batch 1) | same, traced | CPU ms / sequence (batch 8) |"
-             " wall ms (batch 1) |",
-             "|---|" + "---|" * len(cfg["protocols"]) + "---|---|---|---|---|"]
+             (f"Protocol (the same for every model): every {cfg['val_every']}th training subject is held out for "
+              f"validation; each model is trained on the grid width {list(cfg['widths'])} x lr {list(cfg['lrs'])} "
+              f"(seed {cfg['seeds'][0]}; the same {len(cfg['widths']) * len(cfg['lrs'])} runs for every model), at most "
+              f"{cfg['max_epochs']} epochs, keeping the best validation epoch's weights and stopping after "
+              f"{cfg['patience']} epochs without a better one; the best grid point is trained with seeds "
+              f"{list(cfg['seeds'])} and the test split is evaluated once per run, after training. SGD momentum 0.9, "
+              f"weight decay 4e-4, one warm-up epoch then cosine decay over {cfg['max_epochs']} epochs, batch "
+              f"{cfg['batch_size']} (batches group sequences seen in the same views, for every model), no data "
+              f"augmentation for any model, one CPU thread per run. Width: channels of the graph models' first "
+              f"layers (x2 in the last); the MLP's hidden size is {cfg['mlp_per_width']} x width. Accuracy: mean +- "
+              f"sample std over seeds."), "",
+             "| model | " + " | ".join(f"{PROTOCOL_LABELS[p]} acc. (%)" for p in protos) +
+             " | chosen (width, lr) | parameters | CPU ms / sequence (batch 1) | same, traced | CPU ms / seq. (batch 8) |",
+             "|---|" + "---|" * len(protos) + "---|---|---|---|---|"]
     for m in cfg["models"]:
-        cells = [_fmt_pct(result["table"][p][m]["accuracy_mean"], result["table"][p][m]["accuracy_std"])
-                 for p in cfg["protocols"]]
+        cells = [_fmt_pct(result["table"][p][m]["accuracy_mean"], result["table"][p][m]["accuracy_std"]) for p in protos]
+        chosen = "; ".join(f"{result['table'][p][m]['chosen']['width']}, {result['table'][p][m]['chosen']['lr']:g}"
+                           for p in protos)
         t = result["models"][m]
-        lines.append(f"| {MODEL_LABELS[m]} | " + " | ".join(cells) +
-                     f" | {t['parameters']:,} | {t['cpu_ms_per_sequence']:.1f} | {t['cpu_ms_per_sequence_traced']:.1f} |"
-                     f" {t['cpu_ms_per_sequence_batch8']:.1f} | {t['wall_ms_per_sequence']:.1f} |")
-    lines += ["", ("CPU ms: median thread CPU time of one forward pass, one torch thread (time waiting for a core "
-                   "shared with other jobs left out); traced: the frozen TorchScript graph the intention module "
-                   "runs (agents/recognition/inference.py); wall ms: elapsed time on the shared machine while "
-                   "measuring."),
-              "", "Per-seed accuracies:", ""]
-    for p in cfg["protocols"]:
+        lines.append(f"| {MODEL_LABELS[m]} | " + " | ".join(cells) + f" | {chosen} |"
+                     f" {result['table'][protos[0]][m]['parameters']:,} | {t['cpu_ms_per_sequence']:.1f} |"
+                     f" {t['cpu_ms_per_sequence_traced']:.1f} | {t['cpu_ms_per_sequence_batch8']:.1f} |")
+    lines += ["", ("CPU ms: median thread CPU time of one forward pass, one torch thread, at the width chosen for "
+                   f"{PROTOCOL_LABELS[protos[0]]}; traced: the frozen TorchScript graph the intention module runs "
+                   "(agents/recognition/inference.py)."), "", "Per run (test accuracy; validation accuracy and the "
+                   "epoch kept; epochs run; training accuracy at the kept epoch; training time):", ""]
+    for p in protos:
         for m in cfg["models"]:
             r = result["table"][p][m]
-            lines.append(f"- {PROTOCOL_LABELS[p]}, {MODEL_LABELS[m]}: "
-                         + ", ".join(f"{100 * a:.1f}" for a in r["accuracies"])
-                         + f" (train rows {r['train_rows']}, test rows {r['test_rows']}, final train acc. "
-                           f"{100 * r['final_train_acc_mean']:.1f}, {r['train_seconds_mean']:.0f} s a run)")
-    lines += ["", "Confusion matrices (summed over seeds): `docs/recognition/confusion/<protocol>_<model>.png`.", "",
-              (f"Runs trained by this invocation: {result['runs_trained_in_this_invocation']} of {len(result['runs'])} "
-               f"(the others were read back from their run directories); training wall time of those: "
-               f"{result['training_wall_seconds'] / 60:.1f} min; whole command "
-               f"{result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} min. Sum over all runs of "
-               f"their training time (elapsed, two runs in parallel): {result['sum_of_run_training_seconds'] / 60:.1f} "
-               f"min."), ""]
+            per = ", ".join(f"{100 * a:.1f} (val {100 * v:.1f} @ {e}/{n})" for a, v, e, n in
+                            zip(r["accuracies"], r["val_accuracies"], r["best_epochs"], r["epochs_run"]))
+            lines.append(f"- {PROTOCOL_LABELS[p]}, {MODEL_LABELS[m]}: {per}; fit/val/test rows {r['fit_rows']}/"
+                         f"{r['val_rows']}/{r['test_rows']}, train acc. {100 * r['best_epoch_train_acc_mean']:.1f}, "
+                         f"{r['train_seconds_mean']:.0f} s a run")
+    lines += ["", "Validation accuracy of every grid point (seed " f"{cfg['seeds'][0]}):", ""]
+    for p in protos:
+        for m in cfg["models"]:
+            g = result["table"][p][m]["chosen"]["grid"]
+            lines.append(f"- {PROTOCOL_LABELS[p]}, {MODEL_LABELS[m]}: " + ", ".join(
+                f"w{x['width']}/lr {x['lr']:g}: {100 * x['val_accuracy']:.1f} (@{x['best_epoch']}/{x['epochs_run']})"
+                for x in g))
+    lines += ["", "Learning curves: " + ", ".join(f"`{result['plots'][f'{p}/curves']}`" for p in protos)
+              + "; confusion matrices (summed over seeds): `docs/recognition/confusion/<protocol>_<model>.png`.", "",
+              (f"Runs trained by this invocation: {result['runs_trained_in_this_invocation']} (the others were read back "
+               f"from their run directories); whole command {result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} "
+               f"min; sum over all runs of their training time: {result['sum_of_run_training_seconds'] / 60:.1f} min."), ""]
     if "intention" in result:
         lines += intention_markdown(result["intention"])
     return "\n".join(lines) + "\n"

@@ -137,26 +137,46 @@ class SpatialHypergraph(nn.Module):
 
 
     def apply(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """G x for channel-last vertex features ``x`` (..., V, C), with ``mask`` (..., V) per frame or None.
+        """G x for channel-last vertex features ``x`` (..., V, C), with ``mask`` (..., V) per frame or None."""
+        if x.shape[-2] != self.num_vertices:
+            raise ValueError(f"features {tuple(x.shape)} do not have {self.num_vertices} vertices")
+        return self.apply_channel_first(x.movedim(-1, 0), mask).movedim(0, -1)
 
-        Same result as ``self(mask) @ x`` without forming the (..., V, V) matrices: an observed vertex's
-        degree does not depend on the mask, only the hyperedge degrees do, so
-        G x = m s * H (w / de_m) H^T (m s * x) with s = dv^-1/2 and de_m the observed hyperedge degrees.
+    def apply_channel_first(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """G x for channel-first vertex features ``x`` (C, ..., V), with ``mask`` (..., V) per frame or None.
+
+        Same result as ``self(mask) @ x`` per channel without forming the per-frame (V, V) matrices: an
+        observed vertex's degree does not depend on the mask, only the hyperedge degrees do, so
+        G x = m * Dv^-1/2 H (w / de_m) H^T Dv^-1/2 (m * x) (see ``masked_factors``): two matrix products
+        with the fixed incidence for every frame of the batch at once. ``mask`` must be 0/1.
         """
-        h = self.incidence
+        if x.shape[-1] != self.num_vertices:
+            raise ValueError(f"features {tuple(x.shape)} do not have {self.num_vertices} vertices")
         if mask is None:
-            return torch.einsum("vw,...wc->...vc", _cached_laplacian(self, h), x)
-        if mask.shape[-1] != self.num_vertices or x.shape[-2] != self.num_vertices:
-            raise ValueError(f"mask {tuple(mask.shape)} / features {tuple(x.shape)} do not have "
-                             f"{self.num_vertices} vertices")
-        w = self.weights()
+            return vertex_product(x, _cached_laplacian(self, self.incidence).T)
+        h, coef = self.masked_factors(mask)
         m = mask.to(x.dtype)
+        return vertex_product(vertex_product(x * m, h) * coef, h.T) * m
+
+    def masked_factors(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Dv^-1/2 H (V, E), w / de_m (..., E)): the per-frame Laplacian of a 0/1 ``mask`` (..., V) is
+        G = M Dv^-1/2 H diag(w / de_m) H^T Dv^-1/2 M with M = diag(mask).
+
+        An observed vertex's weighted degree dv does not depend on the mask (its hyperedges keep their
+        weights), only the hyperedge sizes de_m = mask @ H do; an unobserved vertex is cut by M."""
+        if mask.shape[-1] != self.num_vertices:
+            raise ValueError(f"mask has {mask.shape[-1]} joints, hypergraph has {self.num_vertices}")
+        h = self.incidence
+        w = self.weights()
         dv = h @ w  # (V,)
-        s = m * torch.where(dv > 0, dv.clamp_min(1e-12).rsqrt(), torch.zeros_like(dv))  # (..., V)
-        de = m @ h  # (..., E) observed vertices of each hyperedge
-        coef = torch.where(de > 0, w / de.clamp_min(1e-12), torch.zeros_like(de))
-        z = torch.einsum("ve,...vc->...ec", h, s.unsqueeze(-1) * x) * coef.unsqueeze(-1)
-        return s.unsqueeze(-1) * torch.einsum("ve,...ec->...vc", h, z)
+        hs = h * torch.where(dv > 0, dv.clamp_min(1e-12).rsqrt(), torch.zeros_like(dv))[:, None]
+        de = mask.to(h.dtype) @ h  # (..., E) observed vertices of each hyperedge
+        return hs, torch.where(de > 0, w / de.clamp_min(1e-12), torch.zeros_like(de))
+
+
+def vertex_product(x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """x (..., V) @ a (V, K) as one matrix product over every leading axis."""
+    return (x.reshape(-1, x.shape[-1]) @ a).reshape(*x.shape[:-1], a.shape[-1])
 
 
 class TemporalHypergraph(nn.Module):

@@ -31,6 +31,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from agents.recognition import hypergraph as hg
+from agents.recognition.hypergraph import vertex_product
 from unicve_sim import skeleton
 
 MODEL_NAMES: tuple[str, ...] = ("hgnn_mstf", "hgnn_spa", "hgnn_tem", "stgcn", "mlp")
@@ -106,8 +107,11 @@ class ModelConfig:
 
 
 # --------------------------------------------------------------------------------------------- front end
-# Inside the models features are channel-last, (B, P, T, V, C), so every per-vertex linear map is one
-# matrix product (CPU convolutions on 5-D tensors are several times slower).
+# Two internal layouts. ST-GCN works channel-last, (B, P, T, V, C). The hypergraph models work
+# channel-first, (C, P, T, B, V): then a channel map is one matrix product (O, C) @ (C, P*T*B*V), a
+# hypergraph Laplacian on the joints is one product (C*P*T*B, V) @ (V, V), and a temporal Laplacian of
+# view p is one batched product (T, T) @ (T, B*V), none of which copies the activations (on one CPU
+# thread the copies and elementwise passes, not the arithmetic, are what a small model's time goes on).
 class ChannelNorm(nn.Module):
     """Batch norm of the last (channel) axis over every other axis."""
 
@@ -117,6 +121,11 @@ class ChannelNorm(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.bn(x.reshape(-1, x.shape[-1])).reshape(x.shape)
+
+
+def norm_channel_first(bn: nn.BatchNorm1d, x: torch.Tensor) -> torch.Tensor:
+    """Batch norm of the first (channel) axis of ``x`` (C, ...) over every other axis, without a copy."""
+    return bn(x.reshape(1, x.shape[0], -1)).reshape(x.shape)
 
 
 class InputNorm(nn.Module):
@@ -135,12 +144,15 @@ class InputNorm(nn.Module):
         if views is None:
             y = self.norm(y)
         else:
-            if self.training:
-                raise ValueError("a subset of views is for inference only (batch statistics need every view)")
             n = self.norm
             idx = (views[:, None] * (v * c) + torch.arange(v * c)).reshape(-1)
-            y = F.batch_norm(y, n.running_mean[idx], n.running_var[idx], n.weight[idx], n.bias[idx], False, 0.0,
-                             n.eps)
+            mean, var = n.running_mean[idx], n.running_var[idx]
+            train = self.training
+            y = F.batch_norm(y, mean, var, n.weight[idx], n.bias[idx], train, n.momentum, n.eps)
+            if train:  # batch statistics of the views held; the others' running statistics stay as they are
+                with torch.no_grad():
+                    n.running_mean[idx] = mean
+                    n.running_var[idx] = var
         return y.reshape(b, p, v, c, t).permute(0, 1, 4, 2, 3)
 
 
@@ -155,10 +167,20 @@ class ViewEmbedding(nn.Module):
         # a learnable code per (view, joint): lets weight-sharing graph layers tell joints apart
         self.joint_code = nn.Parameter(torch.zeros(num_views, num_joints, out))
 
+    def _params(self, views: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        return (self.weight, self.joint_code) if views is None else (self.weight[views], self.joint_code[views])
+
     def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        w, code = (self.weight, self.joint_code) if views is None else (self.weight[views], self.joint_code[views])
+        """Channel-last embedding (B, P, T, V, out)."""
+        w, code = self._params(views)
         y = torch.einsum("bptvc,pco->bptvo", self.norm(x, views), w)
         return F.relu(y + code[None, :, None, :, :])
+
+    def channel_first(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
+        """The same embedding laid out channel-first, (out, P, T, B, V)."""
+        w, code = self._params(views)
+        y = torch.einsum("bptvc,pco->optbv", self.norm(x, views), w)
+        return F.relu(y + code.permute(2, 0, 1)[:, :, None, None, :])
 
 
 def pool_time(x: torch.Tensor, stride: int) -> torch.Tensor:
@@ -169,12 +191,23 @@ def pool_time(x: torch.Tensor, stride: int) -> torch.Tensor:
     return x.reshape(b, p, t // stride, stride, v, c).mean(dim=3)
 
 
-def pool_mask(mask: torch.Tensor, stride: int) -> torch.Tensor:
-    """A joint counts as observed in a pooled frame when it was observed in any of its frames."""
+def pool_time_channel_first(x: torch.Tensor, stride: int) -> torch.Tensor:
+    """Average (C, P, T, B, V) over non-overlapping windows of ``stride`` frames."""
+    if stride == 1:
+        return x
+    c, p, t, b, v = x.shape
+    return x.reshape(c, p, t // stride, stride, b, v).mean(dim=3)
+
+
+def pool_mask(mask: torch.Tensor, stride: int, time_dim: int = 2) -> torch.Tensor:
+    """A joint counts as observed in a pooled frame when it was observed in any of its frames.
+
+    ``mask`` is (B, P, T, V) (``time_dim`` 2) or (P, T, B, V) (``time_dim`` 1)."""
     if stride == 1:
         return mask
-    b, p, t, v = mask.shape
-    return mask.reshape(b, p, t // stride, stride, v).amax(dim=3)
+    shape = mask.shape
+    t = shape[time_dim]
+    return mask.reshape(*shape[:time_dim], t // stride, stride, *shape[time_dim + 1:]).amax(dim=time_dim + 1)
 
 
 class Projection(nn.Module):
@@ -191,6 +224,20 @@ class Projection(nn.Module):
         w, b = self._folded()  # inference: the norm's affine map folded into the linear one
         return F.linear(x, w, b)
 
+    def affine(self) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
+        """(weight, bias, norm_after): the raw linear map and True while training (the batch norm then
+        follows it), the map with the norm folded in and False at inference."""
+        if self.training or torch.is_grad_enabled():
+            return self.linear.weight, self.linear.bias, True
+        w, b = self._folded()
+        return w, b, False
+
+    def channel_first(self, x: torch.Tensor) -> torch.Tensor:
+        """The projection of channel-first features (C, ...)."""
+        w, b, norm = self.affine()
+        y = _channel_map(w, x, b)
+        return norm_channel_first(self.bn.bn, y) if norm else y
+
     def _folded(self) -> tuple[torch.Tensor, torch.Tensor]:
         bn, lin = self.bn.bn, self.linear
         tensors = (lin.weight, lin.bias, bn.weight, bn.bias, bn.running_mean, bn.running_var)
@@ -204,8 +251,29 @@ class Projection(nn.Module):
         return cache[1]
 
 
+def _channel_map(w: torch.Tensor, x: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
+    """``w`` (O, C) applied to channel-first ``x`` (C, ...), plus bias ``b`` (O,): one matrix product."""
+    flat = x.reshape(x.shape[0], -1)
+    y = w @ flat if b is None else torch.addmm(b[:, None], w, flat)
+    return y.reshape(w.shape[0], *x.shape[1:])
+
+
+def _split_theta(theta: Projection, parts: int) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
+    """Theta (O, parts * C) over concatenated inputs [X, G_1 X, ...] as stacked maps (parts * O, C).
+
+    Theta [X, G_1 X, G_2 X] = Theta_0 X + G_1 Theta_1 X + G_2 Theta_2 X (a Laplacian mixes joints or
+    frames, Theta mixes channels; they commute), so one product Theta_stack X gives every term."""
+    w, b, norm = theta.affine()
+    o = w.shape[0]
+    return w.reshape(o, parts, -1).transpose(0, 1).reshape(parts * o, -1), b, norm
+
+
 def _residual(c_in: int, c_out: int) -> nn.Module:
     return nn.Identity() if c_in == c_out else Projection(c_in, c_out)
+
+
+def _residual_channel_first(res: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    return x if isinstance(res, nn.Identity) else res.channel_first(x)
 
 
 # -------------------------------------------------------------------------------------- hypergraph blocks
@@ -222,18 +290,21 @@ class DynamicSpatialAttention(nn.Module):
         self.score = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def weights(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, P, V) attention of each joint in each view."""
-        return torch.sigmoid(self.score(x.mean(dim=2))).squeeze(-1)
+        """(P, B, V) attention of each joint in each view, for channel-first ``x`` (C, P, T, B, V)."""
+        return torch.sigmoid(self.score(x.mean(dim=2).permute(1, 2, 3, 0))).squeeze(-1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * (1.0 + self.weights(x)[:, :, None, :, None])
+        return x * (1.0 + self.weights(x)[None, :, None])
 
 
 class SpatialHypergraphConv(nn.Module):
     """X' = Theta_I X + Theta_L G^L-spa X + Theta_J G^J-spa X on each frame's hypergraphs (eqs. 8, 10).
 
-    With ``masked`` the Laplacians are built per view and frame from the visibility mask (the N spatial
-    hypergraphs of eq. 6 differ in which joints they contain); otherwise one Laplacian serves all frames.
+    With ``masked`` each view and frame has its own hypergraphs, holding only its observed joints (the N
+    spatial hypergraphs of eq. 6); otherwise one Laplacian serves all frames. The masked Laplacians are
+    never formed: G x = s * H (w / de) H^T (s * x), with s the observed joints' (mask-independent)
+    inverse square-root degrees and de the observed size of each hyperedge, is two products with the
+    fixed incidence H for the whole batch.
     """
 
     def __init__(self, c_in: int, c_out: int, masked: bool, attention: bool = True):
@@ -246,11 +317,31 @@ class SpatialHypergraphConv(nn.Module):
         self.attention = DynamicSpatialAttention(c_out) if attention else None
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        m = mask if self.masked else None
-        xl = self.limb.apply(x, m)
-        xj = self.adjacent.apply(x, m)
-        y = F.relu(self.theta(torch.cat([x, xl, xj], dim=-1)) + self.res(x))
-        return self.attention(y) if self.attention is not None else y
+        """Channel-first ``x`` (C, P, T, B, V), 0/1 ``mask`` (P, T, B, V) -> (C', P, T, B, V)."""
+        w, b, norm = _split_theta(self.theta, 3)
+        o, v = w.shape[0] // 3, x.shape[-1]
+        w0, wg = w[:o], w[o:]
+        out = _channel_map(w0, x, b)  # Theta_I X + b
+        if self.masked:
+            # G Theta X = M Hs C Hs^T M Theta X = M Hs C Hs^T Theta (M X) (M M = M, Theta mixes channels):
+            # the mask is applied once to the input and once to the sum of both hypergraphs' terms
+            m = mask.to(x.dtype)
+            yl, yj = _channel_map(wg, x * m).reshape(2, o, *x.shape[1:]).unbind(0)
+            hl, cl = self.limb.masked_factors(mask)
+            hj, cj = self.adjacent.masked_factors(mask)
+            zl = vertex_product(yl, hl) * cl
+            zj = vertex_product(yj, hj) * cj
+            r = torch.addmm(vertex_product(zl, hl.T).reshape(-1, v), zj.reshape(-1, zj.shape[-1]), hj.T)
+            out = torch.addcmul(out, r.reshape(out.shape), m)
+        else:
+            # unbind, not slicing: the gradient is one stack, not zero-filled copies of the whole product
+            yl, yj = _channel_map(wg, x).reshape(2, o, *x.shape[1:]).unbind(0)
+            out = torch.addmm(out.reshape(-1, v), yl.reshape(-1, v), self.limb().T)
+            out = torch.addmm(out, yj.reshape(-1, v), self.adjacent().T).reshape(o, *x.shape[1:])
+        if norm:
+            out = norm_channel_first(self.theta.bn.bn, out)
+        out = F.relu(out + _residual_channel_first(self.res, x))
+        return self.attention(out) if self.attention is not None else out
 
 
 class TemporalHypergraphConv(nn.Module):
@@ -263,11 +354,20 @@ class TemporalHypergraphConv(nn.Module):
         self.res = _residual(c_in, c_out)
 
     def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        b, p, t, v, c = x.shape
-        flat = x.reshape(b, p, t, v * c)
-        gs = [g() if views is None else g()[views] for g in self.graphs]  # (P, T, T) each
-        parts = [x] + [(g @ flat).reshape(b, p, t, v, c) for g in gs]  # (P, T, T) @ (B, P, T, VC)
-        return F.relu(self.theta(torch.cat(parts, dim=-1)) + self.res(x))
+        """Channel-first ``x`` (C, P, T, B, V) -> (C', P, T, B, V)."""
+        c, p, t, bsz, v = x.shape
+        k = 1 + len(self.graphs)
+        w, b, norm = _split_theta(self.theta, k)
+        o = w.shape[0] // k
+        out = _channel_map(w[:o], x, b).reshape(o * p, t, bsz * v)  # Theta_I X + b
+        terms = _channel_map(w[o:], x).reshape(k - 1, o * p, t, bsz * v).unbind(0)  # Theta_k X
+        for g, y in zip(self.graphs, terms):
+            lap = g() if views is None else g()[views]  # (P, T, T)
+            out = torch.baddbmm(out, lap.expand(o, p, t, t).reshape(o * p, t, t), y)
+        out = out.reshape(o, p, t, bsz, v)
+        if norm:
+            out = norm_channel_first(self.theta.bn.bn, out)
+        return F.relu(out + _residual_channel_first(self.res, x))
 
 
 class HypergraphBranch(nn.Module):
@@ -292,14 +392,15 @@ class HypergraphBranch(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Channel-first ``x`` (C, P, T, B, V) and ``mask`` (P, T, B, V) -> (C', P, T', B, V), (P, T', B, V)."""
         for i, stride in enumerate(self.strides):
             if self.spatial:
                 x = self.spatial[i](x, mask)
             if self.temporal:
                 x = self.temporal[i](x, views)
-            x = pool_time(x, stride)
-            mask = pool_mask(mask, stride)
-        return x, mask  # (B, P, T', V, C'), (B, P, T', V)
+            x = pool_time_channel_first(x, stride)
+            mask = pool_mask(mask, stride, time_dim=1)
+        return x, mask
 
 
 class HGNN(nn.Module):
@@ -321,6 +422,13 @@ class HGNN(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.fc = nn.Linear(cfg.channels[-1] * len(self.branch_names), cfg.num_classes)
 
+    def _branch_outputs(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
+                        ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """Each branch's output (C', P, T', B, V) and pooled mask (P, T', B, V)."""
+        h = self.embed.channel_first(x, views)
+        m = mask.permute(1, 2, 0, 3).contiguous()  # (P, T, B, V)
+        return {name: branch(h, m, views) for name, branch in self.branches.items()}
+
     def branch_vertices(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
                         ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """Per-branch vertex features (B, vertices, C') and how often each vertex was observed (B, vertices).
@@ -329,12 +437,11 @@ class HGNN(nn.Module):
         vertices) in which the joint was observed, so empty views and dropped joints do not dilute them.
         ``views`` (inference only): ``x`` and ``mask`` hold only these views.
         """
-        h = self.embed(x, views)
         out = {}
-        for name, branch in self.branches.items():
-            y, m = branch(h, mask, views)  # (B, P, T', V, C'), (B, P, T', V)
-            b, c = y.shape[0], y.shape[-1]
-            ym = y * m.unsqueeze(-1)
+        for name, (y, m) in self._branch_outputs(x, mask, views).items():
+            ym = (y * m).permute(3, 1, 2, 4, 0)  # (B, P, T', V, C')
+            m = m.permute(2, 0, 1, 3)  # (B, P, T', V)
+            b, c = ym.shape[0], ym.shape[-1]
             n_spa, n_tem = m.sum(dim=2), m.sum(dim=1)  # (B, P, V), (B, T', V)
             spa = (ym.sum(dim=2) / n_spa.clamp_min(1.0).unsqueeze(-1)).reshape(b, -1, c)  # P x I vertices
             tem = (ym.sum(dim=1) / n_tem.clamp_min(1.0).unsqueeze(-1)).reshape(b, -1, c)  # N x I vertices
@@ -348,17 +455,23 @@ class HGNN(nn.Module):
         return torch.cat([f for f, _ in self.branch_vertices(x, mask).values()], dim=1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        # Views never mix before the read-out, and the read-out weighs vertices by how often they were
+        # observed, so a view with no observed joint in the whole batch cannot change the output: it is
+        # skipped (the same logits at inference, a fraction of the work: pedestrians are usually seen by
+        # one or two of the three cameras). In training the batch norms then see the views held only;
+        # batches grouped by the views seen (``agents.recognition.train``) make the saving count there.
         views = None
-        if not self.training:
-            # Views never mix before the read-out, and the read-out weighs vertices by how often they were
-            # observed, so a view with no observed joint in the whole batch cannot change the output:
-            # at inference it is skipped (the same logits, a fraction of the work; pedestrians are
-            # usually seen by one or two of the three cameras).
-            seen = mask.amax(dim=(0, 2, 3)) > 0
-            if bool(seen.any()) and not bool(seen.all()):
-                views = torch.nonzero(seen).squeeze(1)
-                x, mask = x[:, :, views], mask[:, views]
-        pooled = [weighted_mean(f, n) for f, n in self.branch_vertices(x, mask, views).values()]
+        seen = mask.amax(dim=(0, 2, 3)) > 0
+        if bool(seen.any()) and not bool(seen.all()):
+            views = torch.nonzero(seen).squeeze(1)
+            x, mask = x[:, :, views], mask[:, views]
+        # The observation-weighted mean of a branch's vertices (spatial, temporal or both) is the mean of
+        # its output over every observed (view, frame, joint): computed so, without forming the vertices.
+        pooled = []
+        for y, m in self._branch_outputs(x, mask, views).values():
+            total = m.sum(dim=(0, 1, 3))  # (B,)
+            s = torch.einsum("cptbv,ptbv->bc", y, m)
+            pooled.append(s / total.clamp_min(1.0)[:, None])
         return self.fc(self.drop(torch.cat(pooled, dim=1)))
 
 

@@ -34,7 +34,7 @@ from unicve_sim.io import atomic_path, atomic_write_text
 CHECKPOINT = "checkpoint.pt"
 FINAL = "model.pt"
 LOG = "log.csv"
-LOG_FIELDS = ("epoch", "lr", "train_loss", "train_acc", "test_acc", "seconds")
+LOG_FIELDS = ("epoch", "lr", "train_loss", "train_acc", "val_acc", "test_acc", "seconds")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,13 +50,15 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     eval_every: int = 0  # evaluate the test set every k epochs (0: only after the last one)
+    group_by_views: bool = False  # batches of sequences seen in the same views (see ``epoch_batches``)
+    patience: int = 0  # with a validation set: stop after this many epochs without a better one (0: never)
 
     def __post_init__(self) -> None:
         for f in ("epochs", "batch_size", "threads"):
             v = getattr(self, f)
             if not (isinstance(v, int) and v > 0):
                 raise ValueError(f"TrainConfig.{f} must be a positive int, got {v!r}")
-        for f in ("warmup_epochs", "seed", "eval_every"):
+        for f in ("warmup_epochs", "seed", "eval_every", "patience"):
             v = getattr(self, f)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"TrainConfig.{f} must be a non-negative int, got {v!r}")
@@ -77,6 +79,8 @@ class TrainResult:
     history: list[dict[str, float]]
     test_accuracy: float | None
     out_dir: Path | None
+    best_epoch: int | None = None  # with a validation set: the epoch whose weights ``model`` holds
+    best_val_accuracy: float | None = None
 
 
 def lr_factor(step: int, steps_per_epoch: int, cfg: TrainConfig) -> float:
@@ -87,6 +91,29 @@ def lr_factor(step: int, steps_per_epoch: int, cfg: TrainConfig) -> float:
         return (step + 1) / warm
     span = max(1, total - warm)
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warm) / span)))
+
+
+def epoch_batches(order: np.ndarray, batch_size: int, groups: np.ndarray | None = None,
+                  rng: np.random.Generator | None = None) -> list[np.ndarray]:
+    """Rows of each batch of an epoch, from the epoch's shuffled ``order``.
+
+    Without ``groups``: consecutive slices of ``order``. With ``groups`` (a code per row, e.g. the set of
+    views a sequence is seen in): each group's rows in shuffled order cut into batches, the batches of all
+    groups then shuffled by ``rng``. A recogniser that skips the views nobody in its batch was seen in
+    (HGNN) then does the work of the views seen only; the number of batches depends on the group sizes,
+    not on the shuffle, so the schedule's length is fixed.
+    """
+    order = np.asarray(order)
+    if groups is None:
+        return [order[s: s + batch_size] for s in range(0, len(order), batch_size)]
+    if rng is None:
+        raise ValueError("grouped batches need the epoch's generator to shuffle them")
+    g = np.asarray(groups)[order]
+    batches = []
+    for code in np.unique(g):
+        rows = order[g == code]
+        batches += [rows[s: s + batch_size] for s in range(0, len(rows), batch_size)]
+    return [batches[i] for i in rng.permutation(len(batches))]
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
@@ -134,12 +161,18 @@ def model_bundle(model: nn.Module, model_cfg: ModelConfig, input_cfg: InputConfi
             **(extra or {})}
 
 
+def _load(path: Path, what: str) -> Any:
+    from unicve_sim.io import read_torch
+
+    return read_torch(path, what)
+
+
 def load_bundle(path: str | Path) -> tuple[nn.Module, InputConfig, dict[str, Any]]:
     """Rebuild a recogniser saved by ``model_bundle``; returns (model in eval mode, input config, bundle)."""
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"no recogniser checkpoint at {str(p)!r}")
-    bundle = torch.load(p, map_location="cpu", weights_only=False)
+    bundle = _load(p, "recogniser checkpoint")
     if not isinstance(bundle, dict) or bundle.get("format") != "unicve-recognition/1":
         raise ValueError(f"{str(p)!r} is not a recogniser checkpoint (format {bundle.get('format')!r})"
                          if isinstance(bundle, dict) else f"{str(p)!r} is not a recogniser checkpoint")
@@ -153,8 +186,13 @@ def train(train_set: TensorSet, test_set: TensorSet | None, model_cfg: ModelConf
           out_dir: str | Path | None = None, input_cfg: InputConfig | None = None,
           classes: list[str] | None = None, resume: bool = True, progress: bool = True,
           stop_after_epochs: int | None = None, meta: dict[str, Any] | None = None,
-          on_epoch: Callable[[dict[str, float]], None] | None = None) -> TrainResult:
+          on_epoch: Callable[[dict[str, float]], None] | None = None, val_set: TensorSet | None = None
+          ) -> TrainResult:
     """Train ``model_cfg`` on ``train_set``; checkpoint into ``out_dir`` after every epoch.
+
+    With ``val_set`` its accuracy is measured after every epoch, the weights of the best epoch are kept
+    (they are what the returned model and ``model.pt`` hold: early stopping by model selection on the
+    validation set) and, with ``cfg.patience``, training ends once that many epochs bring no better one.
 
     With ``resume`` and a checkpoint in ``out_dir`` whose configs match, training continues from it.
     ``stop_after_epochs`` ends this call after that many epochs of the run in total (an interruption, for
@@ -175,14 +213,17 @@ def train(train_set: TensorSet, test_set: TensorSet | None, model_cfg: ModelConf
     model = build_model(model_cfg)
     opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay,
                           nesterov=False)
-    steps_per_epoch = math.ceil(len(train_set) / cfg.batch_size)
+    groups = train_set.view_patterns() if cfg.group_by_views else None
+    steps_per_epoch = len(epoch_batches(np.arange(len(train_set)), cfg.batch_size, groups,
+                                        np.random.default_rng(0)))
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, steps_per_epoch, cfg))
     history: list[dict[str, float]] = []
     start_epoch = 0
+    best: dict[str, Any] = {"epoch": None, "val_acc": -1.0, "state": None}
     ident = {"model_config": model_cfg.to_dict(), "train_config": cfg.to_dict(), "input_config": input_cfg.to_dict(),
              "train_rows": len(train_set)}
     if out is not None and resume and (out / CHECKPOINT).is_file():
-        ck = torch.load(out / CHECKPOINT, map_location="cpu", weights_only=False)
+        ck = _load(out / CHECKPOINT, "training checkpoint")
         if ck.get("ident") != ident:
             raise ValueError(f"checkpoint in {str(out)!r} was made with other settings; "
                              f"use another --out or resume=False")
@@ -191,17 +232,21 @@ def train(train_set: TensorSet, test_set: TensorSet | None, model_cfg: ModelConf
         sched.load_state_dict(ck["scheduler"])
         history = list(ck["history"])
         start_epoch = int(ck["epoch"])
+        best = ck.get("best", best)
     end_epoch = cfg.epochs if stop_after_epochs is None else min(cfg.epochs, int(stop_after_epochs))
     model.train()
-    for epoch in range(start_epoch, end_epoch):
+    stopped = best["epoch"] is not None and cfg.patience and start_epoch - best["epoch"] >= cfg.patience
+    for epoch in range(start_epoch, end_epoch if not stopped else start_epoch):
         t0 = time.perf_counter()
         seed = _epoch_seed(cfg.seed, epoch)
         torch.manual_seed(seed)
-        order = np.random.default_rng(seed).permutation(len(train_set))
+        rng = np.random.default_rng(seed)
+        batches = epoch_batches(rng.permutation(len(train_set)), cfg.batch_size, groups, rng)
         tot_loss, tot_correct, seen = 0.0, 0, 0
-        bar = tqdm(train_set.batches(cfg.batch_size, order), total=steps_per_epoch, disable=not progress,
+        bar = tqdm(batches, total=steps_per_epoch, disable=not progress,
                    desc=f"{model_cfg.name} e{epoch + 1}/{cfg.epochs}", leave=False, unit="batch")
-        for x, m, y in bar:
+        for rows in bar:
+            x, m, y = train_set.take(rows)
             logits = model(x, m)
             loss = F.cross_entropy(logits, y)
             if not torch.isfinite(loss):
@@ -220,6 +265,11 @@ def train(train_set: TensorSet, test_set: TensorSet | None, model_cfg: ModelConf
         last = epoch + 1 == cfg.epochs
         if test_set is not None and len(test_set) and (last or (cfg.eval_every and (epoch + 1) % cfg.eval_every == 0)):
             row["test_acc"] = accuracy(model, test_set)
+        if val_set is not None and len(val_set):
+            row["val_acc"] = accuracy(model, val_set)
+            if row["val_acc"] > best["val_acc"]:
+                best = {"epoch": epoch + 1, "val_acc": row["val_acc"],
+                        "state": {k: v.detach().clone() for k, v in model.state_dict().items()}}
         row["seconds"] = time.perf_counter() - t0
         history.append(row)
         if on_epoch is not None:
@@ -227,12 +277,23 @@ def train(train_set: TensorSet, test_set: TensorSet | None, model_cfg: ModelConf
         if out is not None:
             _save(out / CHECKPOINT, {"ident": ident, "epoch": epoch + 1, "model": model.state_dict(),
                                      "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                                     "history": history})
+                                     "history": history, "best": best})
             _write_log(out / LOG, history)
-    done = bool(history) and history[-1]["epoch"] == cfg.epochs
+        if best["epoch"] is not None and cfg.patience and epoch + 1 - best["epoch"] >= cfg.patience:
+            break  # early stop
+    stopped = best["epoch"] is not None and bool(cfg.patience) and bool(history) \
+        and history[-1]["epoch"] - best["epoch"] >= cfg.patience
+    done = bool(history) and (history[-1]["epoch"] == cfg.epochs or stopped)
     test_acc = history[-1].get("test_acc") if done else None
+    if best["state"] is not None and done:
+        model.load_state_dict(best["state"])
+        if test_set is not None and len(test_set):
+            test_acc = accuracy(model, test_set)  # of the weights kept
     if out is not None and done:
         _save(out / FINAL, model_bundle(model, model_cfg, input_cfg, classes or [], {
-            "train_config": cfg.to_dict(), "history": history, "test_accuracy": test_acc, **(meta or {})}))
+            "train_config": cfg.to_dict(), "history": history, "test_accuracy": test_acc,
+            "best_epoch": best["epoch"], "best_val_accuracy": best["val_acc"] if best["epoch"] else None,
+            **(meta or {})}))
     model.eval()
-    return TrainResult(model=model, history=history, test_accuracy=test_acc, out_dir=out)
+    return TrainResult(model=model, history=history, test_accuracy=test_acc, out_dir=out,
+                       best_epoch=best["epoch"], best_val_accuracy=best["val_acc"] if best["epoch"] else None)
