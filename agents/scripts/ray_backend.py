@@ -80,7 +80,8 @@ def ray_runtime(address: str | None, workers: int) -> Iterator[dict[str, Any]]:
             common = {"include_dashboard": False, "log_to_driver": False, "runtime_env": _worker_runtime_env()}
             if address is None:
                 stack.enter_context(_loopback_only())
-                ray.init(num_cpus=workers, object_store_memory=LOCAL_OBJECT_STORE_BYTES, **common)
+                # "local": a new cluster even where RAY_ADDRESS or a `ray start` on this machine names one
+                ray.init(address="local", num_cpus=workers, object_store_memory=LOCAL_OBJECT_STORE_BYTES, **common)
                 if ray.util.get_node_ip_address() != "127.0.0.1":
                     ray.shutdown()
                     raise RuntimeError("the local Ray cluster did not bind to 127.0.0.1")
