@@ -1,4 +1,4 @@
-"""Atomic file writing: nothing on disk is ever half-written."""
+"""File I/O: atomic writes (nothing on disk is ever half-written) and reads that name a bad file."""
 
 from __future__ import annotations
 
@@ -51,3 +51,35 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_json(path: str | os.PathLike, what: str = "JSON file") -> Any:
+    """``json.loads`` of the file, or a ValueError naming it and what is wrong (missing, unreadable,
+    truncated or not JSON) instead of a bare OSError or JSONDecodeError."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ValueError(f"cannot read {what} {p}: {e.strerror or e}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {p} is not text (corrupt or another kind of file)") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{what} {p} is not valid JSON (truncated or corrupt?): {e}") from None
+
+
+def read_torch(path: str | os.PathLike, what: str = "checkpoint") -> Any:
+    """``torch.load(path, weights_only=True)`` onto the CPU, or one line naming the file when it is missing,
+    truncated, corrupt or not a file of tensors and plain containers (never a retry without weights_only)."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{what} {p} does not exist")
+    try:
+        return torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - zip, pickle and weights-only refusals alike
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(f"cannot read {what} {p}: truncated, corrupt or not a torch file of tensors "
+                         f"({type(e).__name__}: {first[:120]})") from None

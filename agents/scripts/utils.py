@@ -145,10 +145,10 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    try:
-        return torch.load(path, weights_only=True, map_location="cpu")
-    except Exception as e:  # a truncated or foreign file: say which one
-        raise ValueError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from None
+    """A checkpoint or policy file, weights only; a missing, truncated or foreign file names itself."""
+    from unicve_sim.io import read_torch
+
+    return read_torch(path, "checkpoint")
 
 
 def policy_payload(cfg: TrainConfig, actor, frames: int, metrics: dict[str, float]) -> dict[str, Any]:

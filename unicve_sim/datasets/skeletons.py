@@ -574,10 +574,23 @@ def generate_skeleton_dataset(
 # ----------------------------------------------------------------------------------------- reading
 def load_skeleton_dataset(out_dir: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Arrays and metadata of a generated dataset."""
+    import zipfile
+
+    from unicve_sim.io import read_json
+
     out = Path(out_dir)
-    meta = json.loads((out / META_NAME).read_text())
-    with np.load(out / meta["files"]["arrays"], allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    meta = read_json(out / META_NAME, "skeleton dataset metadata")
+    try:
+        arrays_path = out / meta["files"]["arrays"]
+    except (KeyError, TypeError):
+        raise ValueError(f"skeleton dataset metadata {out / META_NAME} names no arrays file") from None
+    try:
+        with np.load(arrays_path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except OSError as e:
+        raise ValueError(f"cannot read skeleton arrays {arrays_path}: {e.strerror or e}") from None
+    except (zipfile.BadZipFile, EOFError, ValueError) as e:
+        raise ValueError(f"skeleton arrays {arrays_path} are truncated or corrupt: {type(e).__name__}: {e}") from None
     return arrays, meta
 
 

@@ -6,14 +6,13 @@ re-running the simulator.
 
 from __future__ import annotations
 
-import json
 import os
 import types
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from unicve_sim.io import atomic_write_json
+from unicve_sim.io import atomic_write_json, read_json
 from unicve_sim.metrics.driving_score import RouteResult
 from unicve_sim.metrics.infractions import Infraction, count_by_type
 from unicve_sim.metrics.profiles import ProfileRecorder
@@ -91,8 +90,7 @@ class EpisodeRecord:
 
     @classmethod
     def load_json(cls, path: str | os.PathLike) -> EpisodeRecord:
-        with open(path, encoding="utf-8") as f:
-            return cls.from_dict(json.load(f))
+        return cls.from_dict(read_json(path, "episode record"))
 
 
 def load_results(paths: Iterable[str | os.PathLike]) -> list[RouteResult]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from unicve_sim.io import atomic_write_json, atomic_write_text
+from unicve_sim.io import atomic_write_json, atomic_write_text, read_json
 
 #: Below this speed (m/s) a vehicle is treated as standing: headway and time to a point are +inf.
 STANDSTILL_MPS = 1e-3
@@ -186,8 +185,7 @@ class ProfileRecorder:
 
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> ProfileRecorder:
-        with open(path, encoding="utf-8") as f:
-            return cls.from_dict(json.load(f))
+        return cls.from_dict(read_json(path, "profile file"))
 
     def to_csv(self, path: str | os.PathLike) -> None:
         buf = io.StringIO()

@@ -143,14 +143,9 @@ def _legend(ax, ax2) -> None:
 
 def load_episode(path: str | Path, index: int = 0) -> dict[str, Any]:
     """An episode from an ``EpisodeRecord`` JSON or from the ``episodes`` list of a ``run --json`` file."""
-    import json
+    from unicve_sim.io import read_json
 
-    try:
-        data = json.loads(Path(path).read_text())
-    except OSError as e:
-        raise ValueError(f"cannot read episode file {path}: {e.strerror or e}") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"episode file {path} is not valid JSON (truncated or corrupt?): {e}") from None
+    data = read_json(path, "episode file")
     if not isinstance(data, dict):
         raise ValueError(f"{path} is neither an episode record nor a run file (a JSON {type(data).__name__})")
     if "episodes" in data:
