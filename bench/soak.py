@@ -28,6 +28,7 @@ import time
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -241,7 +242,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="a short smoke soak: 12 short episodes of 60 steps and 1 route episode of 60 steps")
     p.add_argument("--quiet", action="store_true", help="no line per episode on stdout")
+    p.add_argument("--summarize", metavar="LOG",
+                   help="summarise the episodes of an earlier soak's --log (one still running or killed) and exit")
     return p
+
+
+def summarize_log(path: str, warmup: int, max_rss_growth: float) -> dict[str, Any]:
+    """The summary of the episodes a soak's progress log holds, in the order they ran."""
+    lines = [ln for ln in Path(path).read_text(encoding="utf-8").splitlines() if ln.strip()]
+    rows = []
+    for i, ln in enumerate(lines, 1):
+        try:
+            rows.append(json.loads(ln))
+        except json.JSONDecodeError:
+            if i < len(lines):  # only the last line may be cut short, by a kill mid-write
+                raise ValueError(f"soak log {path} line {i} is not JSON") from None
+    if not rows:
+        raise ValueError(f"soak log {path} holds no episodes")
+    wall = rows[-1]["t_s"]
+    return summarize(rows, [r["rss_kb"] for r in rows], warmup, wall,
+                     {"log": path, "warmup": warmup, "max_rss_growth": max_rss_growth})
 
 
 def _check_args(p: argparse.ArgumentParser, a) -> None:
@@ -269,11 +289,21 @@ def _check_args(p: argparse.ArgumentParser, a) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from bench.harness import machine_info, markdown_table, single_thread_env
+    from bench.harness import machine_info, single_thread_env
     from unicve_sim.io import atomic_write_json
 
     p = build_parser()
     a = p.parse_args(argv)
+    if a.summarize:
+        try:
+            out = summarize_log(a.summarize, a.warmup, a.max_rss_growth)
+        except (OSError, ValueError) as e:
+            p.error(str(e))
+        _report(out)
+        if a.json:
+            atomic_write_json(a.json, out)
+            print(f"wrote {a.json}")
+        return 0 if out["passed"] else 1
     _check_args(p, a)
     single_thread_env()
     import tasks
@@ -314,6 +344,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if log is not None:
             log.close()
+    _report(out)
+    if a.json:
+        atomic_write_json(a.json, out)
+        print(f"wrote {a.json}")
+    return 0 if out["passed"] else 1
+
+
+def _report(out: dict) -> None:
+    from bench.harness import markdown_table
+
     print(markdown_table(out["targets"], ["target", "measured", "bar", "met"]))
     m = out["rss_kb"]
     print(f"{out['episodes']} episodes ({out['steps']} steps, {out['sim_s']:.0f} s simulated) in "
@@ -321,10 +361,6 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{m['end'] / 1024:.1f} MiB at the end ({100 * m['growth']:+.2f} %); failed episodes "
           f"{out['failed_episodes']}, MuJoCo warnings {sum(out['mujoco_warnings'].values())}, NaN observations "
           f"{out['nan_observations']}")
-    if a.json:
-        atomic_write_json(a.json, out)
-        print(f"wrote {a.json}")
-    return 0 if out["passed"] else 1
 
 
 if __name__ == "__main__":

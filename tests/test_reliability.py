@@ -51,6 +51,8 @@ def test_short_soak_passes_every_check(tmp_path):
     assert res["rss_kb"]["growth"] <= 0.05
     assert {k.split("/")[0] for k in res["by_task_driver"]} == {*soak.SHORT_TASKS, soak.ROUTE_TASK}
     assert {k.split("/")[1] for k in res["by_task_driver"]} == set(soak.DRIVERS)
+    again = soak.summarize_log(str(log), 10, 0.05)  # a killed soak is summarised from its log alone
+    assert again["episodes"] == 50 and again["rss_kb"] == res["rss_kb"] and again["failed_episodes"] == 0
 
 
 def test_soak_checks_catch_what_they_look_for():
