@@ -1,8 +1,9 @@
 """Shared pytest setup.
 
 ``--full`` runs the full-size version of each end-to-end check; the default size is the short one CI
-runs. Nothing is skipped in CI (``CI=true``); elsewhere the one browser check skips where Chromium is
-missing (``tests/test_viewer.py``).
+runs. Nothing is skipped in CI (``CI=true``); elsewhere the browser check skips where Chromium is
+missing (``tests/test_viewer.py``), and the Ray backend's checks where Ray (the ``distributed`` extra) is
+not installed (``tests/test_distributed.py``).
 """
 
 from __future__ import annotations
