@@ -6,10 +6,10 @@ environment (``ParallelEnv`` with ``--workers 2``), a replay buffer on ``LazyMem
 (or :class:`agents.rl.objectives.JTPWMSACLoss`), ``SoftUpdate``, a CSV logger. Every ``checkpoint_every``
 frames it writes ``DIR/checkpoint.pt`` atomically (weights, optimisers, counters, random states and the
 replay buffer beside it) and ``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads);
-``--resume`` continues from the last checkpoint. ``--backend ray --workers N [--address ADDR]`` collects
-through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`); the learner, logs and
-checkpoints stay in this process and are the same as the local backend's. Validation episodes (seeds ``VALIDATION_SEEDS``, never
-trained on) are driven deterministically every ``eval_every`` frames.
+``--resume`` continues from the last checkpoint. Validation episodes (seeds ``VALIDATION_SEEDS``, never
+trained on) are driven deterministically every ``eval_every`` frames. ``--backend ray --workers N
+[--address ADDR]`` collects through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`);
+the learner, logs and checkpoints stay in this process and are the same as the local backend's.
 """
 
 from __future__ import annotations
@@ -222,8 +222,8 @@ class Trainer:
             try:
                 for batch in collector:
                     data = batch.reshape(-1)[: stage_end - self.frames]  # the collector rounds up to whole batches
-                    for i, n in enumerate(frames_by_worker(batch.shape, data.numel(), cfg.workers)):
-                        self.worker_frames[i] += n
+                    for i, k in enumerate(frames_by_worker(batch.shape, data.numel(), cfg.workers)):
+                        self.worker_frames[i] += k
                     self.rb.extend(data.cpu())
                     n = data.numel()
                     self.frames += n
