@@ -167,3 +167,131 @@ def test_results_table_from_two_checkpoints(data_dir, tmp_path):
 
     sp = compare_speed(cks, load_dataset(data_dir / "cf"), batch=8, repeats=3)
     assert set(sp) == {"s0", "s1"} and all(v["median_thread_ms"] > 0 and v["batch"] == 8 for v in sp.values())
+
+
+def _written_out(m: JTPWM, b: dict, use_plan: torch.Tensor):
+    """The model's function step by step as its docstring states it (no folded weights, no fused ops)."""
+    F = torch.nn.functional
+    hist, valid = b["hist"], b["valid"]
+    B, N = valid.shape
+    d, H, M = m.config.d_model, m.config.heads, m.config.modes
+
+    def att(q, k, v, pad):
+        dh = d // H
+        q, k, v = (x.reshape(B, x.shape[1], H, dh).transpose(1, 2) for x in (q, k, v))
+        a = ((q @ k.transpose(-1, -2)) / dh ** 0.5).masked_fill(pad[:, None, None, :], float("-inf")).softmax(-1)
+        return (a @ v).transpose(1, 2).reshape(B, -1, d)
+
+    x = hist.clone()
+    x[..., [0, 1, 4, 5]] /= 10.0
+    role = torch.ones(B, N, dtype=torch.long)
+    role[:, 0] = 0
+    q = m.track(torch.cat([x.reshape(B, N, -1), b["size"] / 5.0], -1)) + m.kind(b["kind"]) + m.role(role)
+    pts = b["map_pts"] / 10.0
+    seg = torch.cat([pts[:, :, 1:] - pts[:, :, :-1], pts[:, :, -1:] - pts[:, :, -2:-1]], 2)
+    tok = m.point(torch.cat([pts, 5.0 * seg], -1).reshape(B, pts.shape[1], -1)) + m.token_type(b["map_type"]) \
+        + m.signal(b["map_signal"])
+    mk, mv = m.map_kv(torch.relu(tok)).chunk(2, -1)
+    map_pad = ~b["map_mask"]
+    map_pad[:, 0] = False
+    plan = m.plan((b["plan"] / 10.0).reshape(B, -1))[:, None]
+    last = hist[:, :, -1]
+    rel = b["plan"][:, None, [4, 9, 14, 19, 24, 29]] - last[:, :, None, 0:2]
+    c, s = last[:, :, None, 2], last[:, :, None, 3]
+    rel = torch.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], -1)
+    q = q + m.plan_rel(rel.reshape(B, N, -1) / 10.0) * use_plan[:, None, None].to(q.dtype)
+    ctx_pad = torch.cat([~valid, ~use_plan[:, None]], 1)
+    ctx_pad[:, 0] = False
+    for blk in m.blocks:
+        q = q + blk.cross_o(att(blk.cross_q(blk.n1(q)), mk, mv, map_pad))
+        h = blk.n2(q)
+        k, v = blk.self_attn.kv(torch.cat([h, plan], 1)).chunk(2, -1)
+        q = q + blk.self_attn.o(att(blk.self_attn.q(h), k, v, ctx_pad))
+        q = q + blk.ff(blk.n3(q))
+    h = torch.relu(m.hidden(q[:, None] + m.mode.weight[None, :, None]))  # (B,M,N,d)
+    loc = cv_rollout(hist)[:, None] + torch.cumsum(m.loc_head(h).reshape(B, M, N, HORIZON, 2), 3)
+    scale = F.softplus(m.scale_head(h).reshape(B, M, N, HORIZON, 2) + 1.0) \
+        * (1 + torch.arange(HORIZON, dtype=h.dtype) * 0.1)[:, None] + 0.02
+    w = valid.to(h.dtype)[:, None, :, None]
+    logits = m.score((h * w).sum(2) / w.sum(2).clamp(min=1.0)).squeeze(-1) / m.temperature
+    return loc, scale, logits
+
+
+def test_forward_equals_the_written_out_model(data_dir):
+    """The folded, fused forward pass computes the same function (float64, so that a slip stands far above
+    the float32 rounding of the fixed factors the model keeps as buffers)."""
+    from agents.data.store import load_dataset
+
+    ds = load_dataset(data_dir / "cf")
+    b = gather_windows(ds.transitions, ds.map, window_starts(ds.transitions)[:6], WindowConfig(agents=4, map_tokens=8))
+    b = {k: v.double() if v.is_floating_point() else v for k, v in b.items()}
+    with torch.random.fork_rng():
+        torch.manual_seed(1)
+        m = JTPWM(ModelConfig(d_model=16, layers=2, heads=4, modes=3)).double()
+        for p in m.loc_head.parameters():
+            torch.nn.init.normal_(p, std=0.1)
+    m.temperature.fill_(1.7)
+    for use_plan in (torch.zeros(6, dtype=torch.bool), torch.ones(6, dtype=torch.bool),
+                     torch.tensor([True, False, True, False, False, True])):
+        with torch.no_grad():
+            for got, want in zip(m(b, use_plan), _written_out(m, b, use_plan)):
+                torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+            loc, probs = m.predict(b, use_plan)
+            torch.testing.assert_close(probs, torch.softmax(_written_out(m, b, use_plan)[2], -1), rtol=1e-5, atol=1e-5)
+
+
+def test_temperature_is_fitted_and_applied(data_dir, tmp_path):
+    from agents.world_model.calibrate import calibrate_checkpoints, cross_entropy, fit_temperature
+
+    g = torch.Generator().manual_seed(0)
+    logits = 2.0 * torch.randn(20000, 6, generator=g, dtype=torch.float64)
+    best = torch.multinomial(torch.softmax(logits / 2.5, -1), 1, generator=g)[:, 0]  # the truth: T = 2.5
+    t = fit_temperature(logits, best)
+    assert abs(t - 2.5) < 0.2 and cross_entropy(logits, best, t) < cross_entropy(logits, best, 1.0)
+    ck = tmp_path / "c.pt"
+    train([data_dir / "cf"], ck, TINY, TrainConfig(steps=2, batch_size=4, eval_interval=1, val_windows=8,
+                                                   windows=WindowConfig(agents=4, map_tokens=8)), progress=False)
+    model, meta = load_checkpoint(ck)
+    assert meta["calibration"]["val_windows"] > 0 and meta["temperature"] > 0
+    assert math.isclose(float(model.temperature), meta["temperature"], rel_tol=1e-6)  # a float32 buffer
+    from agents.data.store import load_dataset
+
+    ds = load_dataset(data_dir / "cf")
+    b = gather_windows(ds.transitions, ds.map, window_starts(ds.transitions)[:4], WindowConfig(agents=4, map_tokens=8))
+    (fit,) = calibrate_checkpoints([ck], ds)  # refitting gives the same T
+    assert math.isclose(fit["temperature"], meta["temperature"], rel_tol=1e-6)
+    meta["temperature"] = 0.0
+    torch.save(meta, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="temperature"):
+        load_checkpoint(tmp_path / "bad.pt")
+    model.temperature.fill_(1.0)
+    _, p1 = model.predict(b)
+    model.temperature.fill_(4.0)
+    _, p4 = model.predict(b)
+    assert torch.equal(p1.argsort(-1), p4.argsort(-1)) and (p4.amax(-1) <= p1.amax(-1) + 1e-7).all()
+
+
+def test_experiments_collect_what_the_data_root_lacks(tmp_path, monkeypatch):
+    """One command from an empty data root: the suite is recorded (then skipped), trained, calibrated and
+    evaluated into results.md (a tiny suite and model; the full run is the same path)."""
+    import agents.data.collect as collect_mod
+    from agents.world_model.experiments import SuiteConfig, ensure_data, run_experiments, suite_plan
+
+    suite = SuiteConfig(tasks=("car_following",), parts=(3, 4), episodes=1, test_episodes=1, held_tasks=(),
+                        bus_route=False, max_steps=45)
+    assert [d for d, _ in suite_plan(suite)] == ["train/car_following-clean-p3", "train/car_following-noisy-p3",
+                                                 "train/car_following-clean-p4", "train/car_following-noisy-p4",
+                                                 "test/car_following"]
+    root, docs = tmp_path / "data", tmp_path / "docs"
+    run_experiments(root, tmp_path / "exp", docs, seeds=(0,), steps=2, progress=False, model_config=TINY, suite=suite,
+                    train_config=TrainConfig(batch_size=4, eval_interval=1, val_windows=8,
+                                             windows=WindowConfig(agents=4, map_tokens=8)), stride=4)
+    assert all((root / d / "manifest.json").is_file() for d, _ in suite_plan(suite))
+    md = (docs / "results.md").read_text()
+    assert "after temperature scaling" in md and "before (T = 1)" in md and "| car following |" in md
+    res = json.loads((docs / "results.json").read_text())
+    assert res["temperature"]["jtpwm_seed0"] > 0 and res["data"][0]["episode_seeds"] == [10000]
+    monkeypatch.setattr(collect_mod, "collect", lambda *a, **k: pytest.fail("finished datasets are recorded again"))
+    assert ensure_data(root, suite, progress=False) == []
+    with pytest.raises(ValueError, match="unknown task 'nope'"):
+        SuiteConfig(tasks=("nope",))

@@ -67,6 +67,18 @@ def _plot(a: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(a: argparse.Namespace) -> int:
+    import torch
+
+    from agents.data.store import load_dataset
+    from agents.world_model.calibrate import calibrate_checkpoints
+
+    torch.set_num_threads(1)
+    res = calibrate_checkpoints(a.checkpoint, load_dataset(a.data), stride=a.stride)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
 def _speed(a: argparse.Namespace) -> int:
     from agents.data.store import load_dataset
     from agents.world_model.evaluate import compare_speed
@@ -79,6 +91,23 @@ def _speed(a: argparse.Namespace) -> int:
     return 0
 
 
+def _suite(a: argparse.Namespace):
+    from agents.world_model.experiments import SuiteConfig
+
+    given = {"tasks": a.tasks, "parts": a.parts, "episodes": a.episodes, "test_episodes": a.test_episodes,
+             "held_tasks": a.held_tasks, "max_steps": a.max_steps}
+    return SuiteConfig(bus_route=not a.no_bus_route,
+                       **{k: tuple(v) if isinstance(v, list) else v for k, v in given.items() if v is not None})
+
+
+def _collect(a: argparse.Namespace) -> int:
+    from agents.world_model.experiments import ensure_data
+
+    made = ensure_data(Path(a.data_root), _suite(a), progress=not a.no_progress)
+    print(json.dumps({"data_root": a.data_root, "recorded": [str(p) for p in made]}, indent=2))
+    return 0
+
+
 def _experiments(a: argparse.Namespace) -> int:
     from agents.world_model.experiments import render_results, run_experiments
 
@@ -88,10 +117,22 @@ def _experiments(a: argparse.Namespace) -> int:
         return 0
     from agents.world_model.model import ModelConfig
 
+    suite = None if a.no_collect else _suite(a)
     run_experiments(Path(a.data_root), Path(a.out), Path(a.docs), seeds=tuple(a.seeds), steps=a.steps,
                     ship=Path(a.ship) if a.ship else None, progress=not a.no_progress,
-                    model_config=ModelConfig(d_model=a.d_model, layers=a.layers, heads=a.heads))
+                    model_config=ModelConfig(d_model=a.d_model, layers=a.layers, heads=a.heads), suite=suite)
     return 0
+
+
+def _suite_args(x: argparse.ArgumentParser) -> None:
+    x.add_argument("--tasks", nargs="+", help="scenario tasks of the suite (default: the seven scenarios)")
+    x.add_argument("--parts", type=int, nargs="+", help="suite parts (seed blocks) to record (default: 0 1)")
+    x.add_argument("--episodes", type=int, help="episodes per task, part and noise kind (default: 5)")
+    x.add_argument("--test-episodes", type=int, help="held-out episodes per task, seeds from 10000 (default: 3)")
+    x.add_argument("--held-tasks", nargs="*", help="tasks that also get held-noise training episodes "
+                                                   "(default: car_following overtake_lane_change lane_change)")
+    x.add_argument("--no-bus-route", action="store_true", help="leave the bus_route episodes out of the suite")
+    x.add_argument("--max-steps", type=int, default=None, help="cap every recorded episode (short runs)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -135,6 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="directory for the PNGs")
     q.add_argument("--no-progress", action="store_true")
     q.set_defaults(func=_plot)
+    c = sub.add_parser("calibrate", help="fit the mode logits' temperature on the training data's validation "
+                                         "episodes and store it in the checkpoints")
+    c.add_argument("--checkpoint", nargs="+", required=True)
+    c.add_argument("--data", nargs="+", required=True, help="the training dataset directories (their validation seeds)")
+    c.add_argument("--stride", type=int, default=2, help="one validation window every this many steps")
+    c.set_defaults(func=_calibrate)
     v = sub.add_parser("speed", help="predict() time of checkpoints on one thread, interleaved on the same batch")
     v.add_argument("--checkpoint", nargs="+", required=True)
     v.add_argument("--data", nargs="+", required=True, help="dataset directories to draw the scenes from")
@@ -142,8 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--repeats", type=int, default=200)
     v.add_argument("--json")
     v.set_defaults(func=_speed)
-    x = sub.add_parser("experiments", help="train 3 seeds, evaluate on the test directories, write results.md")
-    x.add_argument("--data-root", required=True, help="the folder agents/data/collect_suite.sh wrote (train/, test/)")
+    k = sub.add_parser("collect", help="record the suite's datasets that the data root lacks (what experiments uses)")
+    k.add_argument("--data-root", required=True)
+    _suite_args(k)
+    k.add_argument("--no-progress", action="store_true")
+    k.set_defaults(func=_collect)
+    x = sub.add_parser("experiments", help="collect the missing datasets, train 3 seeds, calibrate, evaluate on the "
+                                           "test directories, write results.md")
+    x.add_argument("--data-root", required=True, help="train/ and test/ dataset folders; what is missing is recorded")
+    x.add_argument("--no-collect", action="store_true", help="use the data root as it is (record nothing)")
+    _suite_args(x)
     x.add_argument("--out", required=True)
     x.add_argument("--docs", default="docs/world_model")
     x.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

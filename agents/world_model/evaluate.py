@@ -69,7 +69,8 @@ def evaluate(models: Sequence[tuple[str, torch.nn.Module, dict]], ds: Dataset, s
             for name, model, _ in models:
                 for s in SETTINGS:
                     loc, scale, logits = model(batch, s == "others_plan")
-                    acc[(name, s)].add(loc, scale, logits, batch["fut"], _mask_for(batch, s), g)
+                    acc[(name, s)].add(loc, scale, logits, batch["fut"], _mask_for(batch, s), g,
+                                       raw_logits=logits * model.temperature)
             for b in BASELINES:
                 loc, scale, logits = as_mixture(b, batch, scales[b])
                 for s in ("all", "others"):
@@ -81,8 +82,8 @@ def evaluate(models: Sequence[tuple[str, torch.nn.Module, dict]], ds: Dataset, s
         target.setdefault(name, {})[s] = a.summary()
         if name not in BASELINES:
             target[name][s]["reliability"] = a.reliability()
-    if len(models) > 1:
-        out["aggregate"] = aggregate([out["models"][n] for n, _, _ in models])
+            target[name][s]["reliability_uncalibrated"] = a.reliability(raw=True)
+    out["aggregate"] = aggregate([out["models"][n] for n, _, _ in models])  # one model: its values, std 0
     return out
 
 
@@ -96,7 +97,7 @@ def aggregate(per_model: list[dict]) -> dict:
             v = np.asarray(items, float)
             return {"mean": float(v.mean()), "std": float(v.std())}
         return None
-    return {s: {g: rec([m[s][g] for m in per_model]) for g in per_model[0][s] if g != "reliability"}
+    return {s: {g: rec([m[s][g] for m in per_model]) for g in per_model[0][s] if not g.startswith("reliability")}
             for s in per_model[0]}
 
 
@@ -201,6 +202,8 @@ def evaluate_checkpoints(checkpoints: Sequence[str | os.PathLike], ds: Dataset, 
         models.append((Path(c).stem, m, ck))
     res = evaluate(models, ds, stride)
     res["checkpoints"] = [str(c) for c in checkpoints]
+    res["temperature"] = {n: float(m.temperature) for n, m, _ in models}
+    res["calibration"] = {n: ck.get("calibration") for n, _, ck in models}
     res["parameters"] = int(models[0][2]["parameters"])
     res["inference"] = inference_time(models[0][1], ds, WindowConfig(**models[0][2]["window_config"]))
     res["plan_sensitivity"] = {n: plan_sensitivity(m, ds, WindowConfig(**ck["window_config"]), stride)

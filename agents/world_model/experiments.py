@@ -1,14 +1,16 @@
 """The results table: train JTPWM with 3 seeds, evaluate them and CV/CTRV on the held-out test episodes.
 
-``unicve-sim world-model experiments --data-root out/wm/data --out out/wm/exp`` reads the datasets that
-``agents/data/collect_suite.sh out/wm/data`` records (train/: seeds < 10000; test/: seeds from 10000),
-trains one checkpoint per seed, evaluates them together, and writes ``results.json``, ``results.md``,
-the reliability plot and the scene pictures into ``docs_dir``.
+``unicve-sim world-model experiments --data-root out/wm/data --out out/wm/exp`` first records, with the
+project's collector, every dataset of the suite (``SuiteConfig``) that the data root lacks (train/: seeds
+< 10000; test/: seeds from 10000; finished directories are skipped), trains one checkpoint per seed, fits
+each one's logit temperature on the validation episodes, evaluates them together, and writes
+``results.json``, ``results.md`` and the reliability plot into ``docs_dir``.
 """
 
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -16,10 +18,89 @@ import numpy as np
 
 from agents.world_model.model import ModelConfig
 from agents.world_model.train import TrainConfig, train
+from unicve_sim.validation import check_fields
 
 SCENARIO_NAMES = {"unprotected_left_turn": "left-turn stream", "narrow_road_encounter": "narrow road, oncoming car",
                   "overtake_lane_change": "overtaking", "car_following": "car following", "bus_route": "bus_route",
                   "bus_stop_pickup": "bus stop pickup", "crosswalk_yield": "crosswalk yield", "lane_change": "lane change"}
+
+
+SUITE_TASKS = ("unprotected_left_turn", "bus_stop_pickup", "narrow_road_encounter", "crosswalk_yield",
+               "overtake_lane_change", "car_following", "lane_change")
+TEST_SEED = 10000
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    """The world model's datasets: clean and noisy (sigma 0.1) expert on the scenario tasks for training and
+    validation (seeds < 10000), clean expert on held-out seeds from 10000 (test), and held noise (sigma 0.3,
+    a new draw every 1 s) where other vehicles drive behind or beside the bus, so that its future departs
+    from what its past implies and the followers' reactions are in the data. Part p records ``episodes``
+    episodes from seed p * episodes (clean) and 500 + p * episodes (noisy) per task, and one ``bus_route``
+    episode of each kind (seeds p and 500 + p)."""
+
+    tasks: tuple[str, ...] = SUITE_TASKS
+    parts: tuple[int, ...] = (0, 1)
+    episodes: int = 5
+    test_episodes: int = 3
+    held_tasks: tuple[str, ...] = ("car_following", "overtake_lane_change", "lane_change")
+    bus_route: bool = True
+    max_steps: int | None = None  # a step cap per episode (short runs); None: the task's own length
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        for name in ("episodes", "test_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if any((not isinstance(p, int)) or p < 0 or 500 + (p + 1) * self.episodes > TEST_SEED for p in self.parts):
+            raise ValueError(f"parts must be integers >= 0 whose seeds stay below 500 + ... < {TEST_SEED}, "
+                             f"got {self.parts!r}")
+        import tasks
+
+        for t in self.tasks + self.held_tasks:
+            if t not in tasks.names():
+                raise ValueError(f"unknown task {t!r} in the suite (known: {sorted(tasks.names())})")
+
+
+def suite_plan(cfg: SuiteConfig = SuiteConfig()) -> list[tuple[str, "CollectConfig"]]:
+    """(directory under the data root, what to record there) for every dataset of the suite."""
+    from agents.data.collect import CollectConfig
+
+    def c(task, seed, episodes, noise=0.0, hold=1):
+        return CollectConfig(task=task, episodes=episodes, seed=seed, action_noise=noise, noise_hold=hold,
+                             max_steps=cfg.max_steps)
+
+    plan = []
+    for p in cfg.parts:
+        for t in cfg.tasks:
+            plan.append((f"train/{t}-clean-p{p}", c(t, p * cfg.episodes, cfg.episodes)))
+            plan.append((f"train/{t}-noisy-p{p}", c(t, 500 + p * cfg.episodes, cfg.episodes, 0.1)))
+        if cfg.bus_route:
+            plan.append((f"train/bus_route-clean-p{p}", c("bus_route", p, 1)))
+            plan.append((f"train/bus_route-noisy-p{p}", c("bus_route", 500 + p, 1, 0.1)))
+    plan += [(f"test/{t}", c(t, TEST_SEED, cfg.test_episodes)) for t in cfg.tasks]
+    if cfg.bus_route:
+        plan.append(("test/bus_route", c("bus_route", TEST_SEED, 1)))
+    plan += [(f"train/{t}-held", c(t, 700, cfg.episodes, 0.3, 10)) for t in cfg.held_tasks]
+    if cfg.bus_route and cfg.held_tasks:
+        plan.append(("train/bus_route-held", c("bus_route", 700, 1, 0.3, 10)))
+    return plan
+
+
+def ensure_data(root: Path, cfg: SuiteConfig = SuiteConfig(), progress: bool = True) -> list[Path]:
+    """Record the suite's datasets that ``root`` lacks (a directory without ``manifest.json``, e.g. from an
+    interrupted run, is recorded again); return the directories recorded now."""
+    from agents.data.collect import collect
+
+    made = []
+    plan = [(root / d, c) for d, c in suite_plan(cfg) if not (root / d / "manifest.json").is_file()]
+    for i, (d, c) in enumerate(plan):
+        if progress:
+            print(f"[{i + 1}/{len(plan)}] collecting {d} ({c.task}, {c.episodes} episodes from seed {c.seed})",
+                  flush=True)
+        collect(c, d, progress=progress, overwrite=True)
+        made.append(d)
+    return made
 
 
 def _dirs(root: Path) -> list[Path]:
@@ -71,19 +152,8 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     for k in ("joint_minFDE_6", "joint_minFDE_1", "marginal_minFDE_6", "marginal_minADE_6", "joint_miss_rate_6", "nll"):
         lines.append(f"| {k} | {_fmt(agg['others_plan']['all'], k, 3)} | {_fmt(agg['others']['all'], k, 3)} | "
                      f"{base['cv']['others']['all'][k]:.3f} | {base['ctrv']['others']['all'][k]:.3f} |")
-    lines += ["", "## Calibration of the scene-mode probabilities (all agents, no plan)", "",
-              "Each (scene, mode) pair: predicted probability against whether that mode was the scene's joint-best "
-              "(by joint ADE). ![reliability](reliability.png)", "",
-              "| bin | per seed: observed (mean predicted, pairs) |", "|---|---|"]
-    per_seed = [r["all"]["reliability"] for r in res["models"].values()]
-    for lo in sorted({b_["lo"] for r in per_seed for b_ in r["bins"]}):
-        cells = []
-        for r in per_seed:
-            hit = [x for x in r["bins"] if x["lo"] == lo]
-            cells.append(f"{hit[0]['observed']:.2f} ({hit[0]['mean_predicted']:.2f}, n={hit[0]['count']})" if hit else "-")
-        lines.append(f"| {lo:.1f}-{lo + 0.1:.1f} | {'; '.join(cells)} |")
-    lines.append("")
-    lines.append("ECE per seed: " + ", ".join(f"{r['ece']:.3f}" for r in per_seed))
+    lines += ["", "## Calibration of the scene-mode probabilities (all agents, no plan)", ""]
+    lines += _calibration_lines(res)
     inf = res["inference"]
     lines += ["", "## Plan sensitivity", "",
               "How far the others' expected final positions (probability-weighted over the modes) move when the plan "
@@ -104,11 +174,14 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     worse = [f"{t} ({k})" for t in res["tasks"] for k in ("joint_minFDE_6", "joint_minFDE_1")
              if agg["all"][t][k]["mean"] > base["cv"]["all"][t]["joint_minFDE_1"]]
     lines.append(f"- per-scenario rows never worse than CV: {'met' if not worse else 'NOT met: ' + ', '.join(worse)}")
-    off = [(r["bins"], b_) for r in per_seed for b_ in r["bins"] if abs(b_["observed"] - b_["mean_predicted"]) > 0.1]
-    big = [b_ for _, b_ in off if b_["count"] >= 100]
-    lines.append(f"- reliability within 0.1 in every bin: {'met' if not off else 'NOT met'} "
-                 f"({len(off)} bins of {sum(len(r['bins']) for r in per_seed)} over the seeds are off, "
-                 f"{len(big)} of them with >= 100 pairs)")
+    per_seed = [r["all"]["reliability"] for r in res["models"].values()]
+    off = [b_ for r in per_seed for b_ in r["bins"] if abs(b_["observed"] - b_["mean_predicted"]) > 0.1]
+    lines.append(f"- reliability within 0.1 in every bin (after temperature scaling): {'met' if not off else 'NOT met'}"
+                 + ("" if not off else " (" + "; ".join(
+                     f"bin {b_['lo']:.1f}-{b_['hi']:.1f}: observed {b_['observed']:.2f} vs predicted "
+                     f"{b_['mean_predicted']:.2f}, n={b_['count']}, 95 % CI {_ci(b_)}"
+                     + (", the interval reaches the 0.1 band" if _ci_reaches(b_) else ", outside the 0.1 band even "
+                        "at the interval's edge") for b_ in off) + ")"))
     lines.append(f"- a batch of 64 scenes, M = 6, <= 5 ms on one CPU thread: {inf['median_thread_ms']:.2f} ms thread time, "
                  f"{inf['median_ms']:.2f} ms wall -> {'met' if inf['median_thread_ms'] <= 5.0 else 'NOT met'} on this shared machine")
     lines += ["", "## Size, speed, training", "",
@@ -125,6 +198,50 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     return "\n".join(lines)
 
 
+def _ci(b_: dict) -> str:
+    return f"{b_['ci95'][0]:.2f}-{b_['ci95'][1]:.2f}" if "ci95" in b_ else "-"
+
+
+def _ci_reaches(b_: dict) -> bool:
+    """Whether the bin's 95 % interval of the observed rate overlaps predicted +- 0.1."""
+    lo, hi = b_.get("ci95", (b_["observed"], b_["observed"]))
+    return lo <= b_["mean_predicted"] + 0.1 and hi >= b_["mean_predicted"] - 0.1
+
+
+def _calibration_lines(res: dict) -> list[str]:
+    """The reliability tables after and before temperature scaling, the temperatures and the ECEs."""
+    names = list(res["models"])
+    temps = res.get("temperature", {})
+    cal = res.get("calibration", {})
+    lines = ["Each (scene, mode) pair: predicted probability against whether that mode was the scene's joint-best "
+             "(by joint ADE); in brackets the mean predicted probability, the number of pairs and the 95 % Wilson "
+             "interval of the observed rate. The logits are divided by a temperature T fitted per checkpoint on the "
+             "training data's validation episodes (seed % 5 == 4, with and without the plan input; never the test "
+             "episodes), minimising the cross-entropy of the joint-best mode. ![reliability](reliability.png)", ""]
+    for n in names:
+        c = cal.get(n) or {}
+        t = temps.get(n)
+        lines.append(f"- {n}: T = {t:.3f}" + (f", fitted on {c['pairs']} validation (scene, setting) pairs from "
+                                             f"{c['val_windows']} windows: cross-entropy {c['val_cross_entropy_before']:.4f} "
+                                             f"-> {c['val_cross_entropy_after']:.4f} nats (uniform: "
+                                             f"{np.log(res['inference']['modes']):.4f})"
+                                             if c else "") if t is not None else f"- {n}: no temperature (T = 1)")
+    for key, title in (("reliability", "after temperature scaling"), ("reliability_uncalibrated", "before (T = 1)")):
+        per_seed = [r["all"].get(key) for r in res["models"].values()]
+        if any(r is None for r in per_seed):
+            continue
+        lines += ["", f"{title}:", "", "| bin | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for lo in sorted({b_["lo"] for r in per_seed for b_ in r["bins"]}):
+            cells = []
+            for r in per_seed:
+                hit = [x for x in r["bins"] if x["lo"] == lo]
+                cells.append(f"{hit[0]['observed']:.2f} ({hit[0]['mean_predicted']:.2f}, n={hit[0]['count']}, "
+                             f"{_ci(hit[0])})" if hit else "-")
+            lines.append(f"| {lo:.1f}-{lo + 0.1:.1f} | {' | '.join(cells)} |")
+        lines += ["", f"ECE {title}: " + ", ".join(f"{r['ece']:.3f}" for r in per_seed)]
+    return lines
+
+
 def render_results(docs_dir: Path, command: str) -> Path:
     """Rewrite results.md and reliability.png from an existing results.json (no training, no evaluation)."""
     import json
@@ -139,8 +256,10 @@ def render_results(docs_dir: Path, command: str) -> Path:
 
 def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[int] = (0, 1, 2), steps: int = 3000,
                     ship: Path | None = None, progress: bool = True, model_config: ModelConfig = ModelConfig(),
-                    train_only: bool = False) -> dict:
-    """Train the seeds (skipping finished checkpoints), evaluate, write the docs."""
+                    suite: SuiteConfig | None = SuiteConfig(), train_config: TrainConfig | None = None,
+                    stride: int = 2) -> dict:
+    """Collect what the data root lacks (``suite``; None: use the data root as it is), train the seeds
+    (skipping finished checkpoints), calibrate those without a temperature, evaluate, write the docs."""
     from agents.data.store import load_dataset
     from agents.world_model.evaluate import evaluate_checkpoints
     from agents.world_model.plot import plot_reliability
@@ -148,20 +267,27 @@ def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[
 
     import torch
 
+    from agents.world_model.calibrate import calibrate_checkpoints
+
     torch.set_num_threads(1)
+    if suite is not None:
+        ensure_data(data_root, suite, progress=progress)
     train_ds = load_dataset(_dirs(data_root / "train"))
     out.mkdir(parents=True, exist_ok=True)
     infos = []
+    base = train_config or TrainConfig()
     for s in seeds:
         ck = out / f"jtpwm_seed{s}.pt"
         if not ck.exists():
-            train(train_ds, ck, model_config, TrainConfig(steps=steps, seed=s), progress=progress)
+            train(train_ds, ck, model_config, replace(base, steps=steps, seed=s), progress=progress)
+        if "temperature" not in torch.load(ck, map_location="cpu", weights_only=True):
+            calibrate_checkpoints([ck], train_ds)  # a checkpoint from before calibration was part of training
         meta = torch.load(ck, map_location="cpu", weights_only=True)
         infos.append({"seed": s, "train_wall_s": float(meta["train_wall_s"]), "steps": steps, "best": meta["metrics"],
                       **meta["meta"]})
     del train_ds
     test = load_dataset(_dirs(data_root / "test"))
-    res = evaluate_checkpoints([out / f"jtpwm_seed{s}.pt" for s in seeds], test, stride=2)
+    res = evaluate_checkpoints([out / f"jtpwm_seed{s}.pt" for s in seeds], test, stride=stride)
     res["training"] = infos
     docs_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(docs_dir / "results.json", res)

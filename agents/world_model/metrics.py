@@ -23,6 +23,28 @@ MISS_M = 2.0
 BINS = 10
 
 
+def joint_best_mode(loc: torch.Tensor, fut: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each scene's joint-best mode over all M (the lowest ADE averaged over its counted agents) ``(B,)``,
+    and whether the scene counts (an agent with points now and one present at 3 s) ``(B,)``."""
+    err = torch.linalg.norm(loc - fut[:, None], dim=-1)  # (B,M,N,T)
+    mf = mask[:, None].float()
+    pts = mf.sum(-1)
+    agent_ok = pts[:, 0] > 0
+    ade = (err * mf).sum(-1) / pts.clamp(min=1)  # (B,M,N)
+    a_all = (ade * agent_ok[:, None]).sum(2) / agent_ok.sum(1).clamp(min=1)[:, None]
+    return a_all.argmin(1), agent_ok.any(1) & mask[:, :, -1].any(1)
+
+
+def wilson_interval(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a binomial proportion (sensible for small n and rates near 0 or 1)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
 class MetricAccumulator:
     """Collects per-scene errors batch by batch; ``summary`` averages them (overall and per group)."""
 
@@ -31,8 +53,9 @@ class MetricAccumulator:
         self.groups: list[np.ndarray] = []
 
     def add(self, loc: torch.Tensor, scale: torch.Tensor | None, logits: torch.Tensor, fut: torch.Tensor,
-            mask: torch.Tensor, groups: np.ndarray) -> None:
-        """``loc (B,M,N,T,2)``, ``mask (B,N,T)`` the points that count, ``groups (B,)`` labels (task names)."""
+            mask: torch.Tensor, groups: np.ndarray, raw_logits: torch.Tensor | None = None) -> None:
+        """``loc (B,M,N,T,2)``, ``mask (B,N,T)`` the points that count, ``groups (B,)`` labels (task names);
+        ``raw_logits``: the logits before temperature scaling (their reliability is kept too)."""
         B, M = logits.shape
         probs = torch.softmax(logits.double(), -1)
         err = torch.linalg.norm(loc - fut[:, None], dim=-1)  # (B,M,N,T)
@@ -71,10 +94,10 @@ class MetricAccumulator:
             nll, n = scene_nll(loc, scale, logits, fut, mask)
             out["nll_sum"], out["nll_points"] = nll.double(), n.double()
         # reliability: is each mode the joint-best (by ADE over all modes)?
-        a_all = (ade * agent_ok[:, None]).sum(2) / n_agents[:, None]
-        best = a_all.argmin(1)
-        hit = torch.nn.functional.one_hot(best, M).double()
-        out["_prob"], out["_hit"] = probs, hit
+        best, _ = joint_best_mode(loc, fut, mask)
+        out["_prob"], out["_hit"] = probs, torch.nn.functional.one_hot(best, M).double()
+        if raw_logits is not None:
+            out["_prob_raw"] = torch.softmax(raw_logits.double(), -1)
         keep = (scene_ok & final_scene_ok).numpy()
         for key, v in out.items():
             self.rows[key].append(v.detach().numpy()[keep])
@@ -95,8 +118,10 @@ class MetricAccumulator:
         s["agents_per_scene"] = float(r["final_agents"].mean())
         return s
 
-    def reliability(self) -> dict:
-        p = np.concatenate(self.rows["_prob"]).reshape(-1)
+    def reliability(self, raw: bool = False) -> dict:
+        """Bins of (predicted, observed) with each bin's 95 % Wilson interval of the observed rate; ``raw``:
+        of the logits before temperature scaling."""
+        p = np.concatenate(self.rows["_prob_raw" if raw else "_prob"]).reshape(-1)
         h = np.concatenate(self.rows["_hit"]).reshape(-1)
         edges = np.linspace(0, 1, BINS + 1)
         b = np.clip(np.digitize(p, edges) - 1, 0, BINS - 1)
@@ -105,8 +130,9 @@ class MetricAccumulator:
         for i in range(BINS):
             m = b == i
             if m.any():
+                lo, hi = wilson_interval(int(h[m].sum()), int(m.sum()))
                 bins.append({"lo": float(edges[i]), "hi": float(edges[i + 1]), "count": int(m.sum()),
-                             "mean_predicted": float(p[m].mean()), "observed": float(h[m].mean())})
+                             "mean_predicted": float(p[m].mean()), "observed": float(h[m].mean()), "ci95": [lo, hi]})
                 ece += m.sum() / len(p) * abs(p[m].mean() - h[m].mean())
         return {"bins": bins, "ece": float(ece)}
 

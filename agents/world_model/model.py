@@ -77,8 +77,8 @@ def cv_rollout(hist: torch.Tensor) -> torch.Tensor:
 
 
 class Attention(nn.Module):
-    """Multi-head attention written out with matmuls: for sequences of a few dozen tokens on one CPU
-    thread this is ~3x faster than ``nn.MultiheadAttention`` (its flash kernel is built for long ones)."""
+    """Multi-head attention (query, key-value and output projections) over a context of a few dozen
+    tokens; the attention itself is ``F.scaled_dot_product_attention`` with an additive mask."""
 
     def __init__(self, d: int, heads: int):
         super().__init__()
@@ -87,26 +87,40 @@ class Attention(nn.Module):
         self.kv = nn.Linear(d, 2 * d)
         self.o = nn.Linear(d, d)
 
-    def forward(self, x: torch.Tensor, ctx: torch.Tensor, pad: torch.Tensor, kv: torch.Tensor | None = None) -> torch.Tensor:
-        """``kv``: keys and values already projected (B, Lk, 2d), for a context shared by every layer."""
-        B, Lq, _ = x.shape
-        Lk = ctx.shape[1]
-        q = self.q(x).reshape(B, Lq, self.h, self.dh).transpose(1, 2)
-        kv = self.kv(ctx) if kv is None else kv
-        k, v = kv.reshape(B, Lk, 2, self.h, self.dh).permute(2, 0, 3, 1, 4)
-        att = (q @ k.transpose(-1, -2)) * (self.dh ** -0.5)
-        att = att.masked_fill(pad[:, None, None, :], float("-inf")).softmax(-1)
-        return self.o((att @ v).transpose(1, 2).reshape(B, Lq, -1))
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+        """``keep (B,1,1,Lk)``: the additive mask of ``keep_mask``."""
+        k, v = split_kv(self.kv(ctx), self.h)
+        return self.o(attend(self.q(x), k, v, keep, self.h))
 
 
-def _attend(q: torch.Tensor, kv: torch.Tensor, pad: torch.Tensor, heads: int) -> torch.Tensor:
-    """Multi-head attention of projected queries (B,Lq,d) over projected keys and values (B,Lk,2d)."""
+def split_kv(kv: torch.Tensor, heads: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Keys and values (B,h,Lk,dh) as views of a projected (B,Lk,2d) tensor (no copy)."""
+    B, Lk, d2 = kv.shape
+    k, v = kv.view(B, Lk, 2, heads, d2 // (2 * heads)).permute(2, 0, 3, 1, 4)
+    return k, v
+
+
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, keep: torch.Tensor, heads: int) -> torch.Tensor:
+    """Multi-head attention of projected queries (B,Lq,d) over split keys and values (B,h,Lk,dh)."""
     B, Lq, d = q.shape
-    dh = d // heads
-    qh = q.reshape(B, Lq, heads, dh).transpose(1, 2)
-    k, v = kv.reshape(B, kv.shape[1], 2, heads, dh).permute(2, 0, 3, 1, 4)
-    att = ((qh @ k.transpose(-1, -2)) * dh ** -0.5).masked_fill(pad[:, None, None, :], float("-inf")).softmax(-1)
-    return (att @ v).transpose(1, 2).reshape(B, Lq, d)
+    qh = q.view(B, Lq, heads, d // heads).transpose(1, 2)
+    out = nn.functional.scaled_dot_product_attention(qh, k, v, attn_mask=keep)
+    return out.transpose(1, 2).reshape(B, Lq, d)
+
+
+def keep_mask(present: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """(B,L) presence -> the (B,1,1,L) additive attention mask (0 kept, -inf dropped), made once for every
+    block and head; the first key is always kept (never a softmax over nothing). ``dtype`` must be the
+    queries' (torch 2.13's CPU kernel returns wrong values for a float32 mask with float64 queries)."""
+    keep = present.clone()
+    keep[:, 0] = True
+    return torch.where(keep, 0.0, float("-inf")).to(dtype)[:, None, None, :]
+
+
+def _mlp_scaled(net: nn.Sequential, x: torch.Tensor, scale: float) -> torch.Tensor:
+    """``net(x * scale)`` for a two-layer ``mlp``, the scale folded into its first weights."""
+    h = nn.functional.linear(x, net[0].weight * scale, net[0].bias).relu_()
+    return net[2](h)
 
 
 class Block(nn.Module):
@@ -120,17 +134,31 @@ class Block(nn.Module):
         self.ff = mlp(d, 2 * d, d)
         self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
 
-    def forward(self, q, map_kv, map_pad, ctx_extra, ctx_pad):
+    def forward(self, q, map_k, map_v, map_keep, ctx_extra, ctx_keep):
+        """``map_k``, ``map_v``: the map's keys and values, split into heads once for every block."""
         h = self.n1(q)
-        q = q + self.cross_o(_attend(self.cross_q(h), map_kv, map_pad, self.self_attn.h))
+        q = q + self.cross_o(attend(self.cross_q(h), map_k, map_v, map_keep, self.self_attn.h))
         h = self.n2(q)
-        kv = torch.cat([h, ctx_extra], 1)
-        q = q + self.self_attn(h, kv, ctx_pad)
+        q = q + self.self_attn(h, torch.cat([h, ctx_extra], 1), ctx_keep)
         return q + self.ff(self.n3(q))
 
 
+def _point_operator(points: int) -> torch.Tensor:
+    """The fixed linear map from a token's raw points (P*2, flattened) to the point MLP's input: per point
+    (x, y) / POS_SCALE and 5x its segment direction (to the next point; the last repeats the one before)."""
+    eye = torch.eye(points * 2, dtype=torch.float64).reshape(points, 2, points * 2) / POS_SCALE
+    nxt = torch.cat([eye[1:], eye[-1:]], 0)
+    prv = torch.cat([eye[:-1], eye[-2:-1]], 0)
+    return torch.cat([eye, 5.0 * (nxt - prv)], 1).reshape(points * 4, points * 2)
+
+
 class JTPWM(nn.Module):
-    """The joint trajectory prediction world model (see the module docstring)."""
+    """The joint trajectory prediction world model (see the module docstring).
+
+    The forward pass folds fixed linear steps into the first weights they meet (input scaling into the
+    track and point encoders, the point segment directions into the point encoder, the cumulative sum
+    over the horizon into the location head): the same function as the written-out steps, fewer ops.
+    """
 
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
@@ -153,39 +181,53 @@ class JTPWM(nn.Module):
         self.score = mlp(d, d, 1)
         nn.init.zeros_(self.loc_head.weight)
         nn.init.zeros_(self.loc_head.bias)
+        # fixed (not learned, not saved) factors folded into the first layers
+        col = torch.ones(HISTORY, 7)
+        col[:, [0, 1, 4, 5]] = 1.0 / POS_SCALE
+        self.register_buffer("_track_cols", torch.cat([col.reshape(-1), torch.full((2,), 0.2)]), persistent=False)
+        self.register_buffer("_point_op", _point_operator(config.map_points).float(), persistent=False)
+        self.register_buffer("_horizon_t", torch.arange(1, HORIZON + 1, dtype=torch.float32) * DT, persistent=False)
+        # post-hoc temperature of the scene-mode logits (agents.world_model.calibrate; 1 while training)
+        self.register_buffer("temperature", torch.ones(()), persistent=False)
+        self.register_buffer("_growth", 1 + torch.arange(HORIZON, dtype=torch.float32) * DT, persistent=False)
+        assert PLAN_KNOTS == tuple(range(4, HORIZON, 5))  # sliced as plan[:, 4::5] below
 
     def encode(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool) -> torch.Tensor:
         """Agent features (B,N,d) after the attention blocks."""
+        F = nn.functional
         hist, valid = batch["hist"], batch["valid"]
         B, N = valid.shape
-        x = hist.clone()
-        x[..., 0:2] /= POS_SCALE
-        x[..., 4:6] /= POS_SCALE
-        feat = torch.cat([x.reshape(B, N, -1), batch["size"] / 5.0], -1)
-        role = torch.ones(B, N, dtype=torch.long)
-        role[:, 0] = 0
-        q = self.track(feat) + self.kind(batch["kind"]) + self.role(role)
-        pts = batch["map_pts"] / POS_SCALE
-        seg = torch.cat([pts[:, :, 1:] - pts[:, :, :-1], pts[:, :, -1:] - pts[:, :, -2:-1]], 2)
-        K = pts.shape[1]
-        m = self.point(torch.cat([pts, seg * 5.0], -1).reshape(B, K, -1))
-        m = m + self.token_type(batch["map_type"]) + self.signal(batch["map_signal"])
-        map_kv = self.map_kv(torch.relu(m))
-        map_pad = ~batch["map_mask"]
-        map_pad = map_pad.clone()
-        map_pad[:, 0] = False  # never an all-masked row (softmax over nothing)
+        d = self.config.d_model
+        # track encoder on [hist x, y, vx, vy / POS_SCALE; size / 5] (scaling folded into its first layer);
+        # its output bias, the class and the role embeddings are one table row, added inside the matmul
+        t1, t2 = self.track[0], self.track[2]
+        feat = torch.cat([hist.reshape(B, N, -1), batch["size"]], -1)
+        x = F.linear(feat, t1.weight * self._track_cols, t1.bias).relu_()
+        table = (self.kind.weight[:, None] + self.role.weight[None] + t2.bias).view(-1, d)
+        role = (torch.arange(N) > 0).long()  # 0 = the bus's slot
+        extra = F.embedding(batch["kind"] * 2 + role, table)
+        q = torch.addmm(extra.view(B * N, d), x.view(B * N, -1), t2.weight.T).view(B, N, d)
+        # map encoder: the point MLP's first layer acts on the raw points (scaling, segments folded in)
+        p1, p2 = self.point[0], self.point[2]
+        K = batch["map_pts"].shape[1]
+        x = F.linear(batch["map_pts"].reshape(B, K, -1), p1.weight @ self._point_op, p1.bias).relu_()
+        table = (self.token_type.weight[:, None] + self.signal.weight[None] + p2.bias).view(-1, d)
+        extra = F.embedding(batch["map_type"] * SIGNAL_CLASSES + batch["map_signal"], table)
+        m = torch.addmm(extra.view(B * K, d), x.view(B * K, d), p2.weight.T).relu_().view(B, K, d)
+        map_k, map_v = split_kv(self.map_kv(m), self.config.heads)
+        map_keep = keep_mask(batch["map_mask"], q.dtype)
         if isinstance(use_plan, bool):
             use_plan = torch.full((B,), use_plan)
-        plan = self.plan((batch["plan"] / POS_SCALE).reshape(B, -1))[:, None]
+        plan = _mlp_scaled(self.plan, batch["plan"].reshape(B, -1), 1.0 / POS_SCALE)[:, None]
         last = hist[:, :, -1]
-        rel = batch["plan"][:, None, list(PLAN_KNOTS)] - last[:, :, None, 0:2]  # (B,N,6,2) bus frame
+        rel = batch["plan"][:, None, 4::5] - last[:, :, None, 0:2]  # (B,N,6,2) bus frame, at PLAN_KNOTS
         c, s_ = last[:, :, None, 2], last[:, :, None, 3]
         rel = torch.stack([c * rel[..., 0] + s_ * rel[..., 1], -s_ * rel[..., 0] + c * rel[..., 1]], -1)
-        q = q + self.plan_rel(rel.reshape(B, N, -1) / POS_SCALE) * use_plan[:, None, None].float()
-        ctx_pad = torch.cat([~valid, ~use_plan[:, None]], 1)
-        ctx_pad[:, 0] = False
+        q = torch.addcmul(q, _mlp_scaled(self.plan_rel, rel.reshape(B, N, -1), 1.0 / POS_SCALE),
+                          use_plan[:, None, None].to(q.dtype))
+        ctx_keep = keep_mask(torch.cat([valid, use_plan[:, None]], 1), q.dtype)
         for blk in self.blocks:
-            q = blk(q, map_kv, map_pad, plan, ctx_pad)
+            q = blk(q, map_k, map_v, map_keep, plan, ctx_keep)
         return q
 
     def _decode(self, batch, use_plan):
@@ -194,19 +236,24 @@ class JTPWM(nn.Module):
         M = self.config.modes
         q = self.encode(batch, use_plan)
         e = self.mode.weight @ self.hidden.weight.T  # (M,d)
-        h = torch.relu(self.hidden(q)[:, None] + e[None, :, None, :])  # (B,M,N,d) = relu(W (q_n + e_m) + b)
-        loc = cv_rollout(batch["hist"])[:, None] + torch.cumsum(self.loc_head(h).reshape(B, M, N, HORIZON, 2), 3)
-        w = valid.float()[:, None, :, None]
-        pooled = (h * w).sum(2) / w.sum(2).clamp(min=1.0)
-        return h, loc, self.score(pooled).squeeze(-1)
+        h = torch.add(self.hidden(q)[:, None], e[None, :, None, :]).relu_()  # (B,M,N,d) = relu(W (q_n + e_m) + b)
+        # the location head's steps summed over the horizon (a cumsum of a linear map is a linear map), its
+        # bias and the constant-velocity extrapolation added as one (B,1,N,60) term
+        w = self.loc_head.weight.view(HORIZON, 2, -1).cumsum(0).view(HORIZON * 2, -1)
+        b = self.loc_head.bias.view(HORIZON, 2).cumsum(0).view(-1)
+        last = batch["hist"][:, :, None, -1]  # (B,N,1,7)
+        cv = torch.addcmul(last[..., 0:2], self._horizon_t[:, None], last[..., 4:6]).view(B, 1, N, -1) + b
+        loc = torch.matmul(h, w.T).add_(cv).view(B, M, N, HORIZON, 2)
+        wts = valid.to(h.dtype) / valid.sum(1, keepdim=True).clamp(min=1).to(h.dtype)
+        pooled = torch.einsum("bn,bmnd->bmd", wts, h)  # the mean over the scene's present agents
+        return h, loc, self.score(pooled).squeeze(-1) / self.temperature
 
     def forward(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool = False):
         """``loc (B,M,N,30,2)``, ``scale`` (same), ``logits (B,M)``."""
         h, loc, logits = self._decode(batch, use_plan)
         B, M, N = h.shape[:3]
-        growth = 1 + torch.arange(HORIZON) * DT
         raw = self.scale_head(h).reshape(B, M, N, HORIZON, 2)
-        scale = nn.functional.softplus(raw + 1.0) * growth[:, None] + MIN_SCALE
+        scale = nn.functional.softplus(raw + 1.0) * self._growth[:, None] + MIN_SCALE
         return loc, scale, logits
 
     @torch.no_grad()

@@ -42,6 +42,7 @@ class TrainConfig:
     val_windows: int = 1024
     stride: int = 1
     grad_clip: float = 1.0
+    calibrate: bool = True  # fit the logits' temperature on the validation split after training
     windows: WindowConfig = field(default_factory=WindowConfig)
 
     def __post_init__(self) -> None:
@@ -92,17 +93,18 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[JTPWM, dict]:
     """The model (eval mode) and the checkpoint dict; loaded with ``weights_only=True``."""
+    from unicve_sim.io import read_torch
+
     p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"checkpoint {p} does not exist")
-    try:
-        ck = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"checkpoint {p} cannot be read: {e}") from None
+    ck = read_torch(p, "world-model checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint {p} is not a {CHECKPOINT_FORMAT} checkpoint")
     model = JTPWM(ModelConfig(**ck["model_config"]))
     model.load_state_dict(ck["state_dict"])
+    t = float(ck.get("temperature", 1.0))  # fitted on the validation split (agents.world_model.calibrate)
+    if not (math.isfinite(t) and t > 0):
+        raise ValueError(f"checkpoint {p} has a bad temperature {t!r} (must be finite and > 0)")
+    model.temperature.fill_(t)
     model.eval()
     return model, ck
 
@@ -170,6 +172,13 @@ def train(data: Sequence[str | os.PathLike] | Dataset, out: str | os.PathLike, m
     ck = torch.load(out, map_location="cpu", weights_only=True)
     ck["history"] = history
     ck["train_wall_s"] = time.perf_counter() - t0
+    if config.calibrate and len(va_rows):
+        from agents.world_model.calibrate import calibrate
+
+        model.load_state_dict(ck["state_dict"])
+        model.eval()
+        fit = calibrate(model, ds, wcfg, config.val_every)
+        ck["temperature"], ck["calibration"] = fit["temperature"], fit
     save_checkpoint(out, ck)
     return {"best": best, "history": history, "parameters": parameter_count(model),
             "train_wall_s": ck["train_wall_s"], **meta}
