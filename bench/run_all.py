@@ -29,6 +29,7 @@ SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "bev": ("bench.bench_bev", [], ["--quick"]),
     "lidar": ("bench.bench_lidar", ["--repeats", "30", "--no-pin"], ["--repeats", "2", "--buildings", "20", "--no-pin"]),
     "rl": ("bench.bench_rl", [], ["--quick"]),
+    "world_model": ("bench.bench_world_model", [], ["--quick"]),
     "soak": ("bench.soak", ["--log", "out/soak/progress.jsonl"], ["--quick"]),
 }
 #: sections run only when named with ``--only`` (hours long: 1,000 episodes in one process)
