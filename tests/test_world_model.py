@@ -236,7 +236,7 @@ def test_forward_equals_the_written_out_model(data_dir):
         with torch.no_grad():
             for got, want in zip(m(b, use_plan), _written_out(m, b, use_plan)):
                 torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
-            loc, probs = m.predict(b, use_plan)
+            _, probs = m.predict(b, use_plan)
             torch.testing.assert_close(probs, torch.softmax(_written_out(m, b, use_plan)[2], -1), rtol=1e-5, atol=1e-5)
 
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import torch
 
@@ -84,7 +84,7 @@ def calibrate(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, val_every
     logits, best = validation_logits(model, ds, va, wcfg)
     t = fit_temperature(logits, best)
     model.temperature.fill_(t)
-    return {"temperature": t, "val_windows": int(len(va)), "pairs": int(len(best)), "stride": stride,
+    return {"temperature": t, "val_windows": len(va), "pairs": len(best), "stride": stride,
             "val_cross_entropy_before": cross_entropy(logits, best, 1.0),
             "val_cross_entropy_after": cross_entropy(logits, best, t),
             "fitted_on": f"validation episodes (seed % {val_every} == {val_every - 1}), with and without the plan"}

@@ -10,15 +10,19 @@ each one's logit temperature on the validation episodes, evaluates them together
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agents.world_model.model import ModelConfig
 from agents.world_model.train import TrainConfig, train
 from unicve_sim.validation import check_fields
+
+if TYPE_CHECKING:
+    from agents.data.collect import CollectConfig
 
 SCENARIO_NAMES = {"unprotected_left_turn": "left-turn stream", "narrow_road_encounter": "narrow road, oncoming car",
                   "overtake_lane_change": "overtaking", "car_following": "car following", "bus_route": "bus_route",
@@ -62,7 +66,7 @@ class SuiteConfig:
                 raise ValueError(f"unknown task {t!r} in the suite (known: {sorted(tasks.names())})")
 
 
-def suite_plan(cfg: SuiteConfig = SuiteConfig()) -> list[tuple[str, "CollectConfig"]]:
+def suite_plan(cfg: SuiteConfig = SuiteConfig()) -> list[tuple[str, CollectConfig]]:
     """(directory under the data root, what to record there) for every dataset of the suite."""
     from agents.data.collect import CollectConfig
 
@@ -213,11 +217,11 @@ def _calibration_lines(res: dict) -> list[str]:
     names = list(res["models"])
     temps = res.get("temperature", {})
     cal = res.get("calibration", {})
-    lines = ["Each (scene, mode) pair: predicted probability against whether that mode was the scene's joint-best "
-             "(by joint ADE); in brackets the mean predicted probability, the number of pairs and the 95 % Wilson "
-             "interval of the observed rate. The logits are divided by a temperature T fitted per checkpoint on the "
-             "training data's validation episodes (seed % 5 == 4, with and without the plan input; never the test "
-             "episodes), minimising the cross-entropy of the joint-best mode. ![reliability](reliability.png)", ""]
+    lines = [("Each (scene, mode) pair: predicted probability against whether that mode was the scene's joint-best "
+              "(by joint ADE); in brackets the mean predicted probability, the number of pairs and the 95 % Wilson "
+              "interval of the observed rate. The logits are divided by a temperature T fitted per checkpoint on the "
+              "training data's validation episodes (seed % 5 == 4, with and without the plan input; never the test "
+              "episodes), minimising the cross-entropy of the joint-best mode. ![reliability](reliability.png)"), ""]
     for n in names:
         c = cal.get(n) or {}
         t = temps.get(n)
@@ -260,14 +264,13 @@ def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[
                     stride: int = 2) -> dict:
     """Collect what the data root lacks (``suite``; None: use the data root as it is), train the seeds
     (skipping finished checkpoints), calibrate those without a temperature, evaluate, write the docs."""
+    import torch
+
     from agents.data.store import load_dataset
+    from agents.world_model.calibrate import calibrate_checkpoints
     from agents.world_model.evaluate import evaluate_checkpoints
     from agents.world_model.plot import plot_reliability
     from unicve_sim.io import atomic_write_json, atomic_write_text
-
-    import torch
-
-    from agents.world_model.calibrate import calibrate_checkpoints
 
     torch.set_num_threads(1)
     if suite is not None:
