@@ -119,15 +119,8 @@ def _bad_values(value) -> list:
     return []
 
 
-#: configs being reworked elsewhere that do not yet check their fields' kinds (their bad values are
-#: accepted or raise TypeErrors): listed so the gap is visible, not hidden
-KNOWN_GAPS = {"agents.recognition.experiments.ExperimentConfig", "agents.recognition.models.ModelConfig",
-              "agents.recognition.train.TrainConfig"}
-
-
-def _classes() -> list:
-    return [pytest.param(qn, marks=pytest.mark.xfail(reason="its config lacks check_fields", strict=False))
-            if qn in KNOWN_GAPS else qn for qn in sorted(config_classes()) if (qn, "*") not in SKIP_FIELDS]
+def _classes() -> list[str]:
+    return [qn for qn in sorted(config_classes()) if (qn, "*") not in SKIP_FIELDS]
 
 
 def _fields(qualname: str) -> list[str]:
@@ -156,7 +149,7 @@ def test_config_rejects_bad_values_naming_the_field(qualname):
                 dataclasses.replace(base, **{field: bad})
 
 
-@pytest.mark.parametrize("qualname", [q for q in _classes() if not isinstance(q, str) or _fields(q)])
+@pytest.mark.parametrize("qualname", [q for q in _classes() if _fields(q)])
 @settings(FUZZ, max_examples=30)
 @given(data=st.data())
 def test_config_numbers_are_accepted_or_refused_by_name(qualname, data):

@@ -75,6 +75,7 @@ class ExperimentConfig:
     timing_repeats: int = 50
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for m in self.models:
             if m not in MODEL_NAMES:
                 raise ValueError(f"unknown model {m!r}; valid: {', '.join(MODEL_NAMES)}")

@@ -33,6 +33,7 @@ from torch.nn import functional as F
 from agents.recognition import hypergraph as hg
 from agents.recognition.hypergraph import vertex_product
 from unicve_sim import skeleton
+from unicve_sim.validation import check_fields
 
 MODEL_NAMES: tuple[str, ...] = ("hgnn_mstf", "hgnn_spa", "hgnn_tem", "stgcn", "mlp")
 #: the branches each hypergraph variant runs.
@@ -60,6 +61,7 @@ class ModelConfig:
     dropout: float = 0.2
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.name not in MODEL_NAMES:
             raise ValueError(f"unknown model {self.name!r}; valid: {', '.join(MODEL_NAMES)}")
         for field in ("in_channels", "num_views", "num_frames", "num_classes", "width", "mlp_hidden"):

@@ -30,6 +30,7 @@ from torch.nn import functional as F
 from agents.recognition.data import InputConfig, TensorSet
 from agents.recognition.models import ModelConfig, build_model, parameter_count
 from unicve_sim.io import atomic_path, atomic_write_text
+from unicve_sim.validation import check_fields
 
 CHECKPOINT = "checkpoint.pt"
 FINAL = "model.pt"
@@ -54,6 +55,7 @@ class TrainConfig:
     patience: int = 0  # with a validation set: stop after this many epochs without a better one (0: never)
 
     def __post_init__(self) -> None:
+        check_fields(self)
         for f in ("epochs", "batch_size", "threads"):
             v = getattr(self, f)
             if not (isinstance(v, int) and v > 0):
