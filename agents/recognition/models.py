@@ -69,7 +69,7 @@ class ModelConfig:
             if not (isinstance(v, int) and v > 0):
                 raise ValueError(f"ModelConfig.{field} must be a positive int, got {v!r}")
         if self.num_joints != skeleton.NUM_JOINTS:
-            raise ValueError(f"the skeleton graphs have {skeleton.NUM_JOINTS} joints, got {self.num_joints!r}")
+            raise ValueError(f"num_joints must be {skeleton.NUM_JOINTS} (the skeleton graphs), got {self.num_joints!r}")
         if not self.strides or any(s not in (1, 2) for s in self.strides):
             raise ValueError(f"strides must be a non-empty sequence of 1 or 2, got {self.strides!r}")
         t = self.num_frames
