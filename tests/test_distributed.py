@@ -46,8 +46,8 @@ def ray_processes() -> dict[int, str]:
             cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
         except OSError:
             continue
-        if cmd.startswith("ray::") or any(k in cmd for k in ("raylet", "gcs_server", "ray/_private/", "ray/dashboard/",
-                                                              "ray/autoscaler/")):
+        marks = ("raylet", "gcs_server", "ray/_private/", "ray/dashboard/", "ray/autoscaler/")
+        if cmd.startswith("ray::") or any(k in cmd for k in marks):
             out[int(d.name)] = cmd
     return out
 
@@ -74,6 +74,7 @@ def test_ray_backend_trains_on_two_local_workers_checkpoints_and_resumes(tmp_pat
     col = res["collection"]
     assert col["backend"] == "ray" and col["workers"] == 2
     assert col["worker_frames"] == [120, 120]  # sync batches: 30 frames from each worker, 4 batches
+    assert col["worker_reported_frames"] == [120, 120]  # what each Ray actor counted on its side
     cluster = col["cluster"]
     assert cluster["address"] == "local" and cluster["cluster_cpus"] == 2
     assert cluster["gcs_address"].startswith("127.0.0.1:") and cluster["nodes"] == ["127.0.0.1"]
@@ -92,6 +93,7 @@ def test_ray_backend_trains_on_two_local_workers_checkpoints_and_resumes(tmp_pat
     res2 = train(replace(cfg, frames=300), tmp_path / "run", resume=True, progress=False)
     assert res2["frames"] == 300 and res2["updates"] > res["updates"]
     assert res2["collection"]["worker_frames"] == [150, 150]
+    assert res2["collection"]["worker_reported_frames"] == [30, 30]  # this session's actors: one batch
     assert not left_running(before), "Ray processes outlived the resumed run"
 
 

@@ -97,6 +97,7 @@ class Trainer:
         self.stage = 0
         self.worker_frames = [0] * cfg.workers  # environment frames each worker (ParallelEnv or Ray) gave
         self.weight_sync_s: list[float] = []  # this session's per-batch policy pushes to the workers
+        self.remote_frames = [0] * cfg.workers  # this session's frames each Ray worker says it delivered
         self.cluster: dict[str, Any] = {}
         self.history: list[dict[str, Any]] = []
         from torchrl.record.loggers.csv import CSVLogger
@@ -253,6 +254,10 @@ class Trainer:
                         next_ckpt += cfg.checkpoint_every
                     if self.frames >= stage_end:
                         break
+                if cfg.backend == "ray":  # each worker's own count of the frames it delivered
+                    stats = collector.stats("per_worker")
+                    for i in range(cfg.workers):
+                        self.remote_frames[i] += int(stats.get(f"worker_{i}/frames", 0))
             finally:
                 collector.shutdown()
                 if env is not None and not env.is_closed:
@@ -265,7 +270,8 @@ class Trainer:
                                "worker_frames": list(self.worker_frames)}
         if self.cfg.backend == "ray":
             sync = self.weight_sync_s
-            out.update(cluster=self.cluster, weight_syncs=len(sync),
+            out.update(cluster=self.cluster, worker_reported_frames=list(self.remote_frames),
+                       weight_syncs=len(sync),
                        weight_sync_s_mean=sum(sync) / len(sync) if sync else None,
                        weight_sync_s_max=max(sync) if sync else None)
         return out
@@ -370,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=d.frames, help="environment frames (bc: gradient steps)")
     p.add_argument("--seed", type=int, default=d.seed, help="training seed (networks, environments, sampling)")
     p.add_argument("--workers", type=int, default=d.workers,
-                   help="local: environments in a ParallelEnv (1: none); ray: remote collectors, one environment each")
+                   help="local: environments in a ParallelEnv (1: none); ray: remote collectors, one env each")
     p.add_argument("--backend", choices=BACKENDS, default=d.backend,
                    help="collect on this machine, or on Ray through torchrl's Ray collector (the distributed extra)")
     p.add_argument("--address", default=None,
