@@ -4,7 +4,9 @@ Every row drives with the observation-only ``pure_pursuit`` driver (it runs insi
 ``--frames`` frames from a seeded reset with episodes ending and restarting as the training episode rules
 say; so the rows cover what a training run of that length sees, not a chosen stretch:
 
-* ``dm_env``: ``tasks.load`` stepped directly (no reward, no torchrl): the bar for the wrapper;
+* ``dm_env``: ``tasks.load`` stepped directly (no reward, no torchrl), configured as the RL environment
+  configures it (interaction profiles off): the bar for the wrapper; the row with the profiles on (what
+  ``unicve-sim run`` steps) is beside it;
 * ``torchrl, reward w/o reference``: ``UnicveEnv.rollout`` with the unified reward minus r_l: the
   wrapper's own cost against ``dm_env`` (target <= 10 %);
 * ``torchrl, full reward``: with r_l's expert reference planner (its cost, separately);
@@ -27,11 +29,11 @@ from typing import Any
 from bench.harness import machine_info, markdown_table, single_thread_env, target
 
 
-def _dm_env_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...]) -> dict[str, Any]:
+def _dm_env_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], **options: Any) -> dict[str, Any]:
     import tasks
     from agents.drivers import make_driver
 
-    env = tasks.load(task, seed=seed, sensors=sensors)
+    env = tasks.load(task, seed=seed, sensors=sensors, **options)
     drv = make_driver("pure_pursuit")
     ts = env.reset(seed=seed)
     drv.reset(env)
@@ -110,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
     state, bev = (), ("bev",)
     rows = [
-        {"row": "dm_env (no torchrl, no reward)", **_dm_env_rate(a.task, frames, a.seed, state)},
+        {"row": "dm_env (no torchrl, no reward)", **_dm_env_rate(a.task, frames, a.seed, state, record_profiles=False)},
+        {"row": "dm_env, interaction profiles on", **_dm_env_rate(a.task, frames, a.seed, state)},
         {"row": "torchrl rollout, reward w/o reference", **_rollout_rate(a.task, frames, a.seed, state, False)},
         {"row": "torchrl rollout, full reward", **_rollout_rate(a.task, frames, a.seed, state, True)},
         {"row": "Collector, 1 env", **_collector_rate(a.task, frames, a.seed, state, 1)},
@@ -124,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     overhead = by["dm_env (no torchrl, no reward)"] / by["torchrl rollout, reward w/o reference"] - 1.0
     speedup = by["Collector, ParallelEnv(2)"] / by["Collector, 1 env"]
     speedup_bev = by["Collector, ParallelEnv(2), BEV"] / by["Collector, 1 env, BEV"]
+    profiles_ms = 1e3 * (1 / by["dm_env, interaction profiles on"] - 1 / by["dm_env (no torchrl, no reward)"])
     reference_ms = 1e3 * (1 / by["torchrl rollout, full reward"] - 1 / by["torchrl rollout, reward w/o reference"])
     targets = [target("torchrl wrapper + reward over dm_env (fraction)", overhead, "<=", 0.10),
                target("ParallelEnv(2) over one env, state (x)", speedup, ">=", 1.7),
@@ -131,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {"machine": machine_info(), "task": a.task, "frames": frames, "seed": a.seed,
            "load_average": list(os.getloadavg()), "rows": rows,
            "derived": {"wrapper_overhead_fraction": overhead, "parallel_speedup_state": speedup,
-                       "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms},
+                       "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms,
+                       "interaction_profiles_ms_per_frame": profiles_ms},
            "targets": targets}
     print(markdown_table(rows, ["row", "frames", "frames_per_s", "wall_s"]))
     print(markdown_table(targets, ["target", "measured", "bar", "met"]))

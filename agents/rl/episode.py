@@ -115,7 +115,11 @@ class DrivingEpisode:
     """``tasks.load(task, seed, sensors=..., **task_options)`` stepped with the unified reward and the
     episode rules. ``reset(seed)`` with a seed starts the episode a fresh environment with that seed
     starts; without, the random stream goes on. After the last step, ``record`` holds the episode's
-    leaderboard record (RC, DS, infractions) with the return of each term in its meta."""
+    leaderboard record (RC, DS, infractions) with the return of each term in its meta.
+
+    The per-step interaction profiles (THW, TTI, ... for the plots of ``unicve-sim run``) are off
+    unless ``task_options`` asks for them: a learner never reads them and they cost about a seventh
+    of a route step (``bench/bench_route.py``, profiles on and off)."""
 
     def __init__(self, task: str = "bus_route", seed: int = 0, sensors: tuple[str, ...] | str = (),
                  reward: RewardConfig | None = None, episode: EpisodeConfig | None = None,
@@ -127,7 +131,8 @@ class DrivingEpisode:
         if episode is not None and not isinstance(episode, EpisodeConfig):
             raise ValueError(f"episode must be an EpisodeConfig, got {episode!r}")
         self.task_name = task
-        self.env = tasks.load(task, seed=seed, sensors=sensors, **(task_options or {}))
+        options = {"record_profiles": False, **(task_options or {})}
+        self.env = tasks.load(task, seed=seed, sensors=sensors, **options)
         self.reward_fn = reward_fn if reward_fn is not None else UnifiedReward(reward)
         self.ending = EpisodeEnd(episode or EpisodeConfig())
         self.index = -1
