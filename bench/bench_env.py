@@ -1,5 +1,8 @@
 """Environment throughput against MuJoCo's own limit, and against highway-env in the same run.
 
+These are blocks of steps from a reset: the first seconds of each task (labelled so in every row).
+What a whole episode gets, every stretch of the route included, is ``bench/bench_route.py``.
+
 For each task: the full environment step driven by the expert (only ``env.step`` is timed) beside the
 raw ``mujoco.mj_step`` loop on the task's compiled model, replaying the same episode stretch (the
 state at the start of each timed block and the controls of every step; no Python task logic), so the
@@ -183,7 +186,8 @@ def bench_task(name: str, steps: int, repeats: int, options: dict | None = None,
     awake = _awake_fraction(env, drv, min(steps, 100))
     m = env.physics.model
     w = env.task.world
-    row = {"task": label or name, "actors": int(w.n_actors), "nv": int(m.nv), "ngeom": int(m.ngeom),
+    row = {"task": label or name, "stretch": f"first {steps * CONTROL_TIMESTEP:g} s from a reset",
+           "actors": int(w.n_actors), "nv": int(m.nv), "ngeom": int(m.ngeom),
            "env_steps_per_s": 1.0 / step["cpu_s"], "sim_s_per_wall_s": CONTROL_TIMESTEP / step["cpu_s"],
            "sim_s_per_wall_s_wallclock": CONTROL_TIMESTEP / step["wall_s"],
            "env_step_ms": step["cpu_s"] * 1e3, "env_step_iqr_ms": step["cpu_iqr_s"] * 1e3,
@@ -308,7 +312,7 @@ def run(task_names: Sequence[str] | None = None, steps: int = 200, repeats: int 
             "tasks": rows, "sensors": sensor_rows, "peers": peers, "targets": targets}
 
 
-TASK_COLS = ["task", "actors", "nv", "env_steps_per_s", "sim_s_per_wall_s", "env_step_ms", "raw_substep_us",
+TASK_COLS = ["task", "stretch", "actors", "nv", "env_steps_per_s", "sim_s_per_wall_s", "env_step_ms", "raw_substep_us",
              "raw_sim_s_per_wall_s", "python_ms_per_step", "overhead_ratio", "sim_s_per_wall_s_wallclock"]
 
 

@@ -25,7 +25,6 @@ import os
 import time
 from typing import Any
 
-
 from bench.harness import machine_info, markdown_table, single_thread_env, target
 
 

@@ -22,6 +22,7 @@ from bench.harness import machine_info, markdown_table, target
 #: section name -> (module, argv for a full run, argv for a quick run)
 SECTIONS: dict[str, tuple[str, list[str], list[str]]] = {
     "env": ("bench.bench_env", [], ["--quick"]),
+    "route": ("bench.bench_route", [], ["--quick"]),
     "scaling": ("bench.bench_scaling", [], ["--quick"]),
     "cameras": ("bench.bench_cameras", [], ["--quick"]),
     "pedestrians": ("bench.bench_pedestrians", [], ["--seconds", "8", "--repeats", "1"]),
@@ -72,6 +73,19 @@ def markdown_report(out: dict) -> str:
                       markdown_table(env["sensors"], [c for c in TASK_COLS if c not in ("actors", "nv")] + ["note"])]
         lines += ["", "Peers, same run, same machine:", "",
                   markdown_table(env["peers"], ["peer", "env_steps_per_s", "sim_s_per_wall_s", "ours_over_peer", "note"])]
+    route = out["sections"].get("route", {})
+    if route.get("rows"):
+        from bench.bench_route import ROW_COLS
+
+        cfg = route["config"]
+        lines += ["", "## Whole episodes (`bench/bench_route.py`)", "",
+                  (f"Clock: {cfg['clock']}; every task driven to its end by the {cfg['driver']}, bus_route seeds "
+                   f"{cfg['route_seeds']}, other tasks seeds {cfg['task_seeds']}; rows per scenario stretch of the "
+                   "route, and the first 20 s from a reset (what the env section's blocks measure)."), "",
+                  markdown_table(route["rows"], ROW_COLS)]
+        if route.get("rounds"):
+            lines += ["", "Peers interleaved with the route (one round per seed):", "",
+                      markdown_table(route["rounds"], list(route["rounds"][0]))]
     sc = out["sections"].get("scaling", {})
     if sc.get("sweeps"):
         rows = sc["sweeps"]["cars"] + sc["sweeps"]["pedestrians"]
