@@ -33,16 +33,24 @@ class IntentionEstimate:
 
 
 _TRUTH_CACHE: dict[int, tuple[object, dict]] = {}
+#: the scenarios whose ground truth the learning stack reads: the bus stop's passengers and the
+#: crosswalk's walkers (the left turn's and the narrow road's cost as much per step and nobody reads them)
+TRUTH_SCENARIOS = ("bus_stop", "crosswalk")
 
 
 def scenario_truth(task, world) -> dict:
-    """``task.ground_truth(world)`` computed once per snapshot (several readers share a step)."""
+    """``task.ground_truth(world)`` restricted to TRUTH_SCENARIOS, computed once per snapshot (several
+    readers share a step)."""
     if not hasattr(task, "ground_truth"):
         return {}
     hit = _TRUTH_CACHE.get(id(task))
     if hit is not None and hit[0] is world:
         return hit[1]
-    out = task.ground_truth(world)
+    scenarios = getattr(task, "scenarios", None)
+    if scenarios is None:
+        out = {k: v for k, v in task.ground_truth(world).items() if k in TRUTH_SCENARIOS}
+    else:
+        out = {sc.name: sc.ground_truth(task, world) for sc in scenarios if sc.name in TRUTH_SCENARIOS}
     _TRUTH_CACHE[id(task)] = (world, out)
     return out
 
@@ -150,5 +158,6 @@ __all__ = [
     "IntentionEstimate",
     "RecognisedIntention",
     "make_intention",
+    "TRUTH_SCENARIOS",
     "scenario_truth",
 ]
