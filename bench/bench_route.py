@@ -4,8 +4,11 @@
 drives whole episodes: on ``bus_route`` the left-turn stream, the bus stop, the narrow road, the
 crosswalk and the overtaking, each with its own actors awake. Here every task is driven to its end by
 the expert (several seeds); only ``env.step`` is timed (thread CPU time), the expert's ``act`` is timed
-beside it, and the steps are binned by the scenario stretch the bus is in. The raw-physics replay of
-the same episodes (``bench_env._Replay``) gives the Python share.
+beside it, and the steps are binned by the scenario stretch the bus is in. MuJoCo's own share is timed
+inside the same steps (the thread CPU time of every ``physics.step`` the environment makes): over a
+whole episode a replay of recorded controls on a fresh ``MjData`` (``bench_env``'s method) drifts away
+from the episode, because the environment also teleports dormant pedestrians and switches their
+collisions, and it once blew up (a QACC warning) where the episode itself ran clean.
 
 Peers run interleaved with ours (ours, peer, peer, ours, ...), one round per seed, because runs
 minutes apart drift by tens of per cent on a shared machine; the ratio is taken per round.
@@ -22,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.bench_env import PEERS, _Replay, bench_peer, make_env, make_expert, time_raw_physics
+from bench.bench_env import PEERS, bench_peer, make_env, make_expert
 from bench.harness import machine_info, markdown_table, single_thread_env, target
 
 ROUTE = "bus_route"
@@ -44,39 +47,53 @@ def stretch_of(task, route_s: float) -> str:
     return "between"
 
 
-def drive_episode(env, driver, seed: int, replay: _Replay | None = None) -> dict[str, Any]:
-    """One whole episode from ``reset(seed=...)``: per-step CPU seconds of ``env.step`` and of the
-    driver, and the stretch each step started in."""
+def drive_episode(env, driver, seed: int) -> dict[str, Any]:
+    """One whole episode from ``reset(seed=...)``: per-step CPU seconds of ``env.step``, of the
+    ``physics.step`` calls inside it, and of the driver, and the stretch each step started in."""
     from unicve_sim.constants import CONTROL_TIMESTEP
 
     ts = env.reset(seed=seed)
     driver.reset(env)
-    if replay is not None:
-        replay.start_block(env.physics)
-    step_s, act_s, where = [], [], []
-    task = env.task
-    while not ts.last():
-        where.append(stretch_of(task, task.world.route_s))
+    physics = env.physics  # after the reset: the first one builds the physics
+    inner = physics.step
+    spent = [0.0]
+
+    def timed_step(nstep: int = 1) -> None:
         c0 = time.thread_time()
-        a = driver.act(ts)
-        c1 = time.thread_time()
-        ts = env.step(a)
-        c2 = time.thread_time()
-        act_s.append(c1 - c0)
-        step_s.append(c2 - c1)
-    if replay is not None:
-        replay._recording = False
+        try:
+            inner(nstep)
+        finally:
+            spent[0] += time.thread_time() - c0
+
+    step_s, phys_s, act_s, where = [], [], [], []
+    task = env.task
+    physics.step = timed_step
+    try:
+        while not ts.last():
+            where.append(stretch_of(task, task.world.route_s))
+            spent[0] = 0.0
+            c0 = time.thread_time()
+            a = driver.act(ts)
+            c1 = time.thread_time()
+            ts = env.step(a)
+            c2 = time.thread_time()
+            act_s.append(c1 - c0)
+            step_s.append(c2 - c1)
+            phys_s.append(spent[0])
+    finally:
+        del physics.step  # the class's method again
+    warnings = int(np.sum(physics.data.warning.number))
     return {"seed": seed, "steps": len(step_s), "sim_s": len(step_s) * CONTROL_TIMESTEP,
-            "status": task.monitor.status.value,
-            "step_s": np.array(step_s), "act_s": np.array(act_s), "where": where}
+            "status": task.monitor.status.value, "mujoco_warnings": warnings,
+            "step_s": np.array(step_s), "physics_s": np.array(phys_s), "act_s": np.array(act_s), "where": where}
 
 
-def summarize(name: str, episodes: list[dict[str, Any]], raw: dict[str, float] | None,
-              label: str | None = None) -> list[dict[str, Any]]:
+def summarize(name: str, episodes: list[dict[str, Any]], label: str | None = None) -> list[dict[str, Any]]:
     """Rows: the whole episodes, the first FIRST_S seconds, and each stretch."""
     from unicve_sim.constants import CONTROL_TIMESTEP, N_SUBSTEPS
 
     step = np.concatenate([e["step_s"] for e in episodes])
+    phys = np.concatenate([e["physics_s"] for e in episodes])
     act = np.concatenate([e["act_s"] for e in episodes])
     where = [w for e in episodes for w in e["where"]]
     per_ep = [CONTROL_TIMESTEP * e["steps"] / e["step_s"].sum() for e in episodes if e["steps"]]
@@ -86,19 +103,17 @@ def summarize(name: str, episodes: list[dict[str, Any]], raw: dict[str, float] |
         n = int(mask.sum())
         if n == 0:
             return {}
-        ms = 1e3 * step[mask].mean()
-        out = {"task": label, "stretch": stretch, "steps": n, "sim_s_per_wall_s": CONTROL_TIMESTEP / step[mask].mean(),
-               "env_step_ms": ms, "expert_act_ms": 1e3 * act[mask].mean()}
-        if raw is not None and stretch == "whole episode":
-            phys_ms = N_SUBSTEPS * raw["cpu_s"] * 1e3
-            out.update(raw_substep_us=raw["cpu_s"] * 1e6, python_ms_per_step=ms - phys_ms,
-                       overhead_ratio=ms / phys_ms)
-        return out
+        ms, phys_ms = 1e3 * step[mask].mean(), 1e3 * phys[mask].mean()
+        return {"task": label, "stretch": stretch, "steps": n, "sim_s_per_wall_s": CONTROL_TIMESTEP / step[mask].mean(),
+                "env_step_ms": ms, "physics_ms_per_step": phys_ms, "substep_us": 1e3 * phys_ms / N_SUBSTEPS,
+                "python_ms_per_step": ms - phys_ms, "overhead_ratio": ms / phys_ms if phys_ms > 0 else float("nan"),
+                "expert_act_ms": 1e3 * act[mask].mean()}
 
     first = np.concatenate([np.arange(e["steps"]) < round(FIRST_S / CONTROL_TIMESTEP) for e in episodes])
     rows = [row("whole episode", np.ones(len(step), bool))]
     rows[0].update(episodes=len(episodes), sim_s_per_wall_s_spread=float(np.std(per_ep)) if per_ep else 0.0,
-                   statuses=", ".join(sorted({str(e["status"]) for e in episodes})))
+                   statuses=", ".join(sorted({str(e["status"]) for e in episodes})),
+                   mujoco_warnings=sum(e["mujoco_warnings"] for e in episodes))
     rows.append(row(f"first {FIRST_S:g} s (bench_env's blocks)", first))
     names = list(dict.fromkeys(where))
     if names != ["route"]:
@@ -107,22 +122,14 @@ def summarize(name: str, episodes: list[dict[str, Any]], raw: dict[str, float] |
     return [r for r in rows if r]
 
 
-def bench_task(name: str, seeds: Sequence[int], options: dict | None = None, label: str | None = None,
-               with_raw: bool = True, on_episode: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+def bench_task(name: str, seeds: Sequence[int], options: dict | None = None,
+               label: str | None = None) -> list[dict[str, Any]]:
+    """Whole episodes of ``name`` (one compiled environment, episode k seeded ``seeds[k]``)."""
     env = make_env(name, seed=int(seeds[0]), **(options or {}))
     drv = make_expert()
-    env.reset()
-    replay = _Replay() if with_raw else None
-    if replay is not None:
-        replay.attach(env)
-    episodes = []
-    for k, s in enumerate(seeds):
-        episodes.append(drive_episode(env, drv, int(s), replay))
-        if on_episode is not None:
-            on_episode(k)
-    raw = time_raw_physics(env, replay) if replay is not None else None
+    episodes = [drive_episode(env, drv, int(s)) for s in seeds]
     env.close()
-    return summarize(name, episodes, raw, label)
+    return summarize(name, episodes, label)
 
 
 def run(tasks: Sequence[str], route_seeds: Sequence[int], task_seeds: Sequence[int], bev_seeds: Sequence[int],
@@ -135,12 +142,9 @@ def run(tasks: Sequence[str], route_seeds: Sequence[int], task_seeds: Sequence[i
     if ROUTE in tasks:
         env = make_env(ROUTE, seed=int(route_seeds[0]))
         drv = make_expert()
-        env.reset()
-        replay = _Replay()
-        replay.attach(env)
         for s in route_seeds:
             progress(f"  {ROUTE} seed {s} ...")
-            ep = drive_episode(env, drv, int(s), replay)
+            ep = drive_episode(env, drv, int(s))
             route_eps.append([ep])
             ours = 0.1 * ep["steps"] / ep["step_s"].sum()
             rnd = {"round": len(rounds), "seed": int(s), "ours_sim_s_per_wall_s": ours}
@@ -153,16 +157,13 @@ def run(tasks: Sequence[str], route_seeds: Sequence[int], task_seeds: Sequence[i
                 else:
                     rnd[f"{p}_note"] = r.get("note", "")
             rounds.append(rnd)
-        raw = time_raw_physics(env, replay)
         env.close()
-        rows += summarize(ROUTE, [e for eps in route_eps for e in eps], raw)
+        rows += summarize(ROUTE, [e for eps in route_eps for e in eps])
         progress(f"  {ROUTE} with profiles off (the RL environment's setting), seeds {list(route_seeds)} ...")
-        rows += summarize(ROUTE, _episodes_with(ROUTE, route_seeds, {"record_profiles": False}), None,
-                          label=f"{ROUTE} (profiles off: the RL env)")[:1]
+        rows += bench_task(ROUTE, route_seeds, {"record_profiles": False}, label=f"{ROUTE} (profiles off: the RL env)")[:1]
         if bev_seeds:
             progress(f"  {ROUTE} + bev, seeds {list(bev_seeds)} ...")
-            rows += summarize(ROUTE, _episodes_with(ROUTE, bev_seeds, {"sensors": ("bev",)}), None,
-                              label=f"{ROUTE} + bev")[:1]
+            rows += bench_task(ROUTE, bev_seeds, {"sensors": ("bev",)}, label=f"{ROUTE} + bev")[:1]
     for name in tasks:
         if name == ROUTE:
             continue
@@ -180,7 +181,7 @@ def run(tasks: Sequence[str], route_seeds: Sequence[int], task_seeds: Sequence[i
     if whole:
         targets += [target(f"{ROUTE} whole route, state obs: sim s per wall s", whole["sim_s_per_wall_s"], ">=", 30.0),
                     target(f"{ROUTE} whole route: expert act (ms a step)", whole["expert_act_ms"], "<=", 1.0, " ms"),
-                    target(f"{ROUTE} whole route: env step / raw physics", whole["overhead_ratio"], "<=", 1.33, "x")]
+                    target(f"{ROUTE} whole route: env step / physics", whole["overhead_ratio"], "<=", 1.33, "x")]
     bev = next((r for r in rows if r["task"] == f"{ROUTE} + bev"), None)
     if bev:
         targets.append(target(f"{ROUTE} whole route, BEV on: sim s per wall s", bev["sim_s_per_wall_s"], ">=", 20.0))
@@ -194,17 +195,8 @@ def run(tasks: Sequence[str], route_seeds: Sequence[int], task_seeds: Sequence[i
             "rows": rows, "rounds": rounds, "peers": peers, "targets": targets}
 
 
-def _episodes_with(name: str, seeds: Sequence[int], options: dict) -> list[dict[str, Any]]:
-    env = make_env(name, seed=int(seeds[0]), **options)
-    drv = make_expert()
-    env.reset()
-    eps = [drive_episode(env, drv, int(s)) for s in seeds]
-    env.close()
-    return eps
-
-
-ROW_COLS = ["task", "stretch", "steps", "sim_s_per_wall_s", "env_step_ms", "expert_act_ms", "raw_substep_us",
-            "python_ms_per_step", "overhead_ratio", "statuses"]
+ROW_COLS = ["task", "stretch", "steps", "sim_s_per_wall_s", "env_step_ms", "physics_ms_per_step", "substep_us",
+            "python_ms_per_step", "overhead_ratio", "expert_act_ms", "statuses", "mujoco_warnings"]
 
 
 def print_report(res: dict[str, Any]) -> None:
