@@ -76,7 +76,7 @@ class DrivingTaskConfig:
     on_route_half_width_m: float = 5.25  # for rewards and drivers; the score reads the network's lanes
     signal_offset_range_s: tuple[float, float] = (0.0, 0.0)
     record_profiles: bool = True
-    sensors: tuple[str, ...] = ()  # any of "lidar", "cameras", "radar", "bev" (or "all")
+    sensors: tuple[str, ...] | str = ()  # any of "lidar", "cameras", "radar", "bev"; or one of them, or "all"
 
     def __post_init__(self) -> None:
         check_fields(self)
