@@ -6,9 +6,10 @@ writes the tables and learning curves::
     python -m agents.scripts.learning_experiments --task unprotected_left_turn --out out/learning \
         --docs docs/learning
 
-Frames: every algorithm sees ``expert_frames`` environment frames in all. BC clones the whole expert
+Frames: every algorithm is charged ``expert_frames`` environment frames in all. BC clones the whole expert
 set; SAC and UniCVE clone its first half (``--warm-fraction``) as a warm start, then collect the other
-half themselves. Seeds: the expert data uses seeds from 2000, training environments seed x 10000 on,
+half themselves. A clone keeps only the episodes the expert completed (noise-injected episodes that
+ended blocked are mostly standing still); the frames of the dropped episodes are still charged. Seeds: the expert data uses seeds from 2000, training environments seed x 10000 on,
 validation (curves) VALIDATION_SEEDS, the final table TEST_SEED_BASE on: no evaluation episode was
 trained on, and nothing was tuned on the test seeds. Runs that finished are kept (re-running resumes).
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from agents.scripts.config import TEST_SEED_BASE, TrainConfig
 
@@ -48,23 +50,34 @@ def collect_expert(task: str, out: Path, episodes: int, noisy_fraction: float = 
     return dirs
 
 
-def warm_subset(task: str, out: Path, source: list[str], fraction: float) -> tuple[str, int]:
-    """A dataset with the first ``fraction`` of the expert episodes' transitions (episode boundaries kept)."""
+def expert_subset(task: str, out: Path, source: list[str], fraction: float) -> tuple[str, int, int]:
+    """The first ``fraction`` of the recorded expert transitions (cut on an episode boundary, in recording
+    order), keeping only the episodes the expert completed: a noise-injected episode that ended blocked or
+    timed out is mostly the bus standing still, which a clone would learn as the answer. Returns the
+    dataset dir, the recorded frames the cut spans (what the environment was stepped for: every
+    algorithm is charged those) and the frames kept."""
     from agents.data.store import load_dataset, write_dataset
 
-    d = out / "data" / f"{task}-warm{int(fraction * 100)}"
+    d = out / "data" / f"{task}-completed{int(round(fraction * 100))}"
     if not (d / "manifest.json").exists():
         ds = load_dataset(source)
         tr = ds.transitions
-        n = int(len(tr) * fraction)
-        key = tr["dataset"] * 100_000 + tr["episode"] if "dataset" in tr.keys() else tr["episode"]
-        cut = n
+        key = tr["dataset"] * 100_000 + tr["episode"]
+        cut = int(len(tr) * fraction)
         while 0 < cut < len(tr) and key[cut] == key[cut - 1]:
             cut += 1  # end on an episode boundary
-        manifest = {**ds.manifests[0], "transitions": cut, "subset_of": source, "fraction": fraction}
-        write_dataset(d, tr[:cut].clone(), ds.map, manifest)
+        status = {i * 100_000 + e["episode"]: e["status"] for i, m in enumerate(ds.manifests)
+                  for e in m["per_episode"]}
+        keep_keys = [k for k in key[:cut].unique().tolist() if status[k] == "completed"]
+        dropped = sorted({k for k in key[:cut].unique().tolist()} - set(keep_keys))
+        mask = torch.isin(key[:cut], torch.tensor(keep_keys, dtype=key.dtype))
+        manifest = {**ds.manifests[0], "transitions": int(mask.sum()), "recorded_transitions": cut,
+                    "subset_of": source, "fraction": fraction, "kept": "episodes the expert completed",
+                    "dropped_episodes": [{"dataset": source[k // 100_000], "episode": k % 100_000,
+                                          "status": status[k]} for k in dropped]}
+        write_dataset(d, tr[:cut][mask].clone(), ds.map, manifest)
     m = json.loads((d / "manifest.json").read_text())
-    return str(d), int(m["transitions"])
+    return str(d), int(m["recorded_transitions"]), int(m["transitions"])
 
 
 def run_one(cfg: TrainConfig, out: Path) -> dict[str, Any]:
@@ -130,6 +143,8 @@ def main(argv=None) -> int:
     p.add_argument("--docs", type=Path, default=None, help="write results.md, results.json and the curves here")
     p.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
     p.add_argument("--seeds", type=int, default=3, help="training seeds per algorithm")
+    p.add_argument("--rl-seeds", type=int, default=None,
+                   help="training seeds of SAC and UniCVE when fewer than --seeds (default: --seeds)")
     p.add_argument("--expert-episodes", type=int, default=40, help="expert episodes recorded")
     p.add_argument("--warm-fraction", type=float, default=0.5, help="share of the expert frames RL clones first")
     p.add_argument("--bc-steps", type=int, default=3000, help="gradient steps of BC (and of the warm start: half)")
@@ -142,21 +157,26 @@ def main(argv=None) -> int:
                    help="TD3+BC weight of the SAC actor loss after the warm start (SAC and UniCVE alike)")
     p.add_argument("--critic-warmup", type=int, default=TrainConfig().critic_warmup_updates,
                    help="updates of the critics alone after the warm start")
+    p.add_argument("--max-episode-steps", type=int, default=TrainConfig().max_episode_steps,
+                   help="truncate training and validation episodes (bus_route needs ~2,600 steps of 0.1 s)")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     a.out.mkdir(parents=True, exist_ok=True)
     data = collect_expert(a.task, a.out, a.expert_episodes)
     total = sum(json.loads((Path(d) / "manifest.json").read_text())["transitions"] for d in data)
-    warm, warm_frames = warm_subset(a.task, a.out, data, a.warm_fraction)
+    clone, _, clone_kept = expert_subset(a.task, a.out, data, 1.0)
+    warm, warm_frames, warm_kept = expert_subset(a.task, a.out, data, a.warm_fraction)
     own = total - warm_frames
-    print(f"expert frames {total}: warm start {warm_frames}, own interaction {own}", flush=True)
-    base = TrainConfig(task=a.task, eval_every=a.eval_every, checkpoint_every=a.eval_every, eval_seeds=(900_000, 900_001,
-                                                                                                        900_002))
+    print(f"expert frames {total} ({clone_kept} in completed episodes, what BC clones): RL warm start "
+          f"{warm_frames} ({warm_kept} cloned), own interaction {own}", flush=True)
+    base = TrainConfig(task=a.task, eval_every=a.eval_every, checkpoint_every=a.eval_every,
+                       eval_seeds=(900_000, 900_001, 900_002), max_episode_steps=a.max_episode_steps)
     jobs = {}
     for algo in a.algos:
-        for seed in range(a.seeds):
+        n_seeds = a.seeds if algo == "bc" or a.rl_seeds is None else a.rl_seeds
+        for seed in range(n_seeds):
             if algo == "bc":
-                cfg = replace(base, algo="bc", frames=a.bc_steps, bc_data=tuple(data), seed=seed,
+                cfg = replace(base, algo="bc", frames=a.bc_steps, bc_data=(clone,), seed=seed,
                               checkpoint_every=a.bc_steps)
             else:
                 cfg = replace(base, algo=algo, frames=own, bc_data=(warm,), bc_steps=a.bc_steps // 2, seed=seed,
@@ -187,12 +207,13 @@ def main(argv=None) -> int:
             row[k] = float(v.mean())
             row[f"{k}_std_over_seeds"] = float(v.std())
         if algo in a.algos:
-            res = [results[(algo, s)] for s in range(a.seeds)]
+            res = [r for (al, _), r in results.items() if al == algo]
             row["env_frames"] = total
             row["wall_s_mean"] = float(np.mean([r["wall_s"] for r in res]))
             row["updates_mean"] = float(np.mean([r["updates"] for r in res]))
         summary.append(row)
-    out = {"task": a.task, "expert_frames": total, "warm_start_frames": warm_frames, "own_frames": own,
+    out = {"task": a.task, "expert_frames": total, "expert_frames_cloned": clone_kept,
+           "warm_start_frames": warm_frames, "warm_start_frames_cloned": warm_kept, "own_frames": own,
            "test_seeds": test_seeds, "summary": summary, "evaluations": evals,
            "curves": {f"{k[0]}_seed{k[1]}": r["history"] for k, r in results.items()},
            "wall_s": time.perf_counter() - t0}
@@ -207,9 +228,13 @@ def main(argv=None) -> int:
 
 
 def markdown(out: dict[str, Any]) -> str:
+    kept = ""
+    if "expert_frames_cloned" in out:
+        kept = (f" Clones keep the episodes the expert completed: BC {out['expert_frames_cloned']} frames, the "
+                f"warm start {out['warm_start_frames_cloned']}; the dropped episodes' frames are charged all the same.")
     lines = [f"Task `{out['task']}`; every algorithm {out['expert_frames']} environment frames (SAC and UniCVE: "
-             f"{out['warm_start_frames']} expert frames cloned as a warm start + {out['own_frames']} of their own; "
-             f"BC: all {out['expert_frames']} expert frames). Test: {len(out['test_seeds'])} held-out seeds "
+             f"{out['warm_start_frames']} expert frames recorded for the warm start + {out['own_frames']} of their "
+             f"own; BC: all {out['expert_frames']} expert frames).{kept} Test: {len(out['test_seeds'])} held-out seeds "
              f"({out['test_seeds'][0]}..{out['test_seeds'][-1]}), mean over training seeds (std over seeds).", "",
              "| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
              "|---|---|---|---|---|---|---|---|---|"]
