@@ -13,6 +13,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -289,6 +290,9 @@ def test_training_killed_at_a_random_moment_resumes_from_its_last_checkpoint(tmp
     assert result["frames"] == 240 and result["updates"] >= ck["updates"]
     final = load_checkpoint(out / "checkpoint.pt")
     assert final["frames"] == 240
+    # the killed run's checkpoint named a buffer of its own step; only the final one is left
+    assert ck["buffer"]["frames"] == ck["frames"] and ck["buffer"]["len"] == ck["frames"]
+    assert [d.name for d in out.glob("*buffer_saved*")] == [final["buffer"]["dir"]]
 
 
 _WRITER = """
@@ -322,3 +326,127 @@ def test_a_checkpoint_killed_mid_write_is_the_old_or_the_new_one(tmp_path):
             proc.wait()
         ck = load_checkpoint(path)
         assert ck["w"].shape == (2_000_000,) and bool((ck["w"] == float(ck["k"])).all())
+
+
+# -- the replay buffer and the checkpoint: saved as a pair -----------------------------------------------------
+class _Killed(BaseException):
+    """Stands for a SIGKILL at one point of ``Trainer.save`` (nothing after it runs)."""
+
+
+def _trainer(out: Path):
+    from agents.rl.modules import NetworkConfig
+    from agents.scripts.config import TrainConfig
+    from agents.scripts.train import Trainer
+
+    cfg = TrainConfig(algo="sac", task="car_following", frames=240, buffer_size=500, seed=3,
+                      network=NetworkConfig(hidden=16, actor_feat=8))
+    return Trainer(cfg, out, progress=False)
+
+
+def _collect(tr, n: int) -> None:
+    """``n`` frames into the buffer as the collector would add them (their values count up) and 5 updates."""
+    import torch
+    from tensordict import TensorDict
+
+    tr.rb.extend(TensorDict({"x": torch.arange(tr.frames, tr.frames + n, dtype=torch.float32)}, [n]))
+    tr.frames += n
+    tr.updates += 5
+
+
+def _kill_at(monkeypatch, name: str) -> None:
+    import agents.scripts.train as train_mod
+
+    real = train_mod.save_checkpoint
+
+    def save_checkpoint(path, payload):
+        if Path(path).name == name:
+            raise _Killed(name)
+        real(path, payload)
+
+    monkeypatch.setattr(train_mod, "save_checkpoint", save_checkpoint)
+
+
+def _buffers(out: Path) -> list[str]:
+    return sorted(d.name for d in out.iterdir() if "buffer_saved" in d.name)
+
+
+def test_a_save_killed_between_the_buffer_and_the_checkpoint_resumes_with_the_matching_pair(tmp_path, monkeypatch):
+    import torch
+
+    from agents.scripts.train import BUFFER_TAG
+
+    out = tmp_path / "run"
+    tr = _trainer(out)
+    _collect(tr, 60)
+    tr.save()
+    first = _buffers(out)
+    assert first == ["buffer_saved_0000000060_0000000005"]
+    # killed after the new buffer, before the checkpoint: resume takes the old checkpoint and its own buffer
+    _collect(tr, 60)
+    _kill_at(monkeypatch, "checkpoint.pt")
+    with pytest.raises(_Killed):
+        tr.save()
+    monkeypatch.undo()
+    assert _buffers(out) == first + ["buffer_saved_0000000120_0000000010"]
+    tr = _trainer(out)
+    tr.restore()
+    assert (tr.frames, tr.updates, len(tr.rb)) == (60, 5, 60)
+    assert torch.equal(tr.rb[:60]["x"], torch.arange(60.0))
+    assert _buffers(out) == first  # the orphan is gone
+    # killed after the checkpoint, before the policy and the clean-up: resume takes the new pair
+    _collect(tr, 90)
+    _kill_at(monkeypatch, "policy.pt")
+    with pytest.raises(_Killed):
+        tr.save()
+    monkeypatch.undo()
+    tr = _trainer(out)
+    tr.restore()
+    assert (tr.frames, tr.updates, len(tr.rb)) == (150, 10, 150)
+    assert torch.equal(tr.rb[:150]["x"], torch.arange(150.0))
+    assert _buffers(out) == ["buffer_saved_0000000150_0000000010"]
+    # a save at an unchanged step (the run's final one) keeps the buffer it already wrote
+    tr.save()
+    assert _buffers(out) == ["buffer_saved_0000000150_0000000010"]
+    # a buffer from another step, or none at all: resume refuses, naming the directory
+    d = out / "buffer_saved_0000000150_0000000010"
+    tag = json.loads((d / BUFFER_TAG).read_text())
+    (d / BUFFER_TAG).write_text(json.dumps({**tag, "frames": 90}))
+    with pytest.raises(ValueError, match=f"replay buffer {d} is from .*'frames': 90"):
+        _trainer(out).restore()
+    (d / BUFFER_TAG).write_text(json.dumps(tag))
+    (d / "storage" / "x.memmap").write_bytes(b"\0" * 8)  # torch would zero-fill it back to length on load
+    with pytest.raises(ValueError, match=f"replay buffer file {d / 'storage' / 'x.memmap'} is 8 bytes, written as"):
+        _trainer(out).restore()
+    (d / BUFFER_TAG).write_text(json.dumps(tag))
+    (d / "storage" / "x.memmap").write_bytes(b"\0" * tag["files"]["storage/x.memmap"])
+    (d / "prefetch.pkl").write_bytes(b"\x80\x04N.")
+    with pytest.raises(ValueError, match=r"holds pickled files \['prefetch.pkl'\]: refused"):
+        _trainer(out).restore()
+    (d / "prefetch.pkl").unlink()
+    (d / "storage" / "meta.json").write_text("{")
+    (d / BUFFER_TAG).write_text(json.dumps({**tag, "files": {}}))
+    with pytest.raises(ValueError, match=f"cannot read replay buffer {d}: truncated or corrupt"):
+        _trainer(out).restore()
+    shutil.rmtree(d)
+    with pytest.raises(ValueError, match=f"names the replay buffer {d}, which is missing"):
+        _trainer(out).restore()
+
+
+def test_a_checkpoint_from_before_buffer_tags_resumes_with_a_warning(tmp_path, capsys):
+    """An earlier version wrote one untagged ``buffer_saved/`` and a checkpoint without a buffer record: it is
+    loaded when its length fits the checkpoint, refused when it does not."""
+    from agents.scripts.utils import load_checkpoint, save_checkpoint
+
+    out = tmp_path / "run"
+    tr = _trainer(out)
+    _collect(tr, 60)
+    tr.save()
+    ck = load_checkpoint(out / "checkpoint.pt")
+    (out / ck.pop("buffer")["dir"]).rename(out / "buffer_saved")
+    save_checkpoint(out / "checkpoint.pt", ck)
+    tr = _trainer(out)
+    tr.restore()
+    assert len(tr.rb) == 60 and "predates replay-buffer tags" in capsys.readouterr().err
+    save_checkpoint(out / "checkpoint.pt", {**ck, "frames": 90})
+    with pytest.raises(ValueError, match="holds 60 frames, but the checkpoint .* at 90 frames needs 90"):
+        _trainer(out).restore()

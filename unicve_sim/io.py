@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
@@ -25,6 +26,37 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary directory beside ``path``; when the block succeeds, fsync what it wrote and rename
+    it onto ``path`` (which must not exist): the directory is complete or absent, even after a power cut."""
+    target = Path(path)
+    if target.exists():
+        raise ValueError(f"{target} already exists (atomic_dir never writes into an existing directory)")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o755)  # mkdtemp makes an owner-only directory; results are meant to be shared
+        for f in (q for q in tmp.rglob("*") if q.is_file()):
+            _fsync(f, os.O_RDONLY)
+        for d in [*(q for q in tmp.rglob("*") if q.is_dir()), tmp]:
+            _fsync(d, os.O_RDONLY | os.O_DIRECTORY)
+        os.rename(tmp, target)
+        _fsync(target.parent, os.O_RDONLY | os.O_DIRECTORY)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _fsync(path: Path, flags: int) -> None:
+    fd = os.open(path, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -71,15 +103,44 @@ def read_json(path: str | os.PathLike, what: str = "JSON file") -> Any:
 
 def read_torch(path: str | os.PathLike, what: str = "checkpoint") -> Any:
     """``torch.load(path, weights_only=True)`` onto the CPU, or one line naming the file when it is missing,
-    truncated, corrupt or not a file of tensors and plain containers (never a retry without weights_only)."""
+    truncated, corrupt or not a file of tensors and plain containers (never a retry without weights_only).
+    torch.save records a CRC-32 of every record in its zip archive but torch.load never checks them, so a
+    flipped bit inside a tensor would load silently: :func:`check_zip_crcs` checks them first."""
     import torch
 
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"{what} {p} does not exist")
+    check_zip_crcs(p, what)
     try:
         return torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - zip, pickle and weights-only refusals alike
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(f"cannot read {what} {p}: truncated, corrupt or not a torch file of tensors "
                          f"({type(e).__name__}: {first[:120]})") from None
+
+
+def check_zip_crcs(path: str | os.PathLike, what: str = "file") -> None:
+    """Read every record of a zip archive (a torch file) against the CRC-32 stored for it; a ValueError naming
+    the file and the damaged record on a mismatch. Not a zip archive (truncated, or another format): nothing
+    to check here, the reader that follows says what is wrong. A record stored with a CRC of 0 (torch's
+    ``compute_crc32`` off) carries no checksum and is skipped."""
+    import zipfile
+
+    p = Path(path)
+    if not zipfile.is_zipfile(p):
+        return
+    name = "?"
+    try:
+        with zipfile.ZipFile(p) as z:
+            for info in z.infolist():
+                name = info.filename
+                if info.CRC == 0:
+                    continue
+                with z.open(info) as f:
+                    while f.read(1 << 22):
+                        pass
+    except Exception as e:  # noqa: BLE001 - BadZipFile (bad CRC, damaged header), EOFError, OSError alike
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{what} {p} is corrupt: record {name!r} does not match its checksum or header "
+                         f"({first[:120]})") from None

@@ -4,9 +4,10 @@
 The script composes torchrl's pieces the way its sota-implementations do: a ``Collector`` over the
 environment (``ParallelEnv`` with ``--workers 2``), a replay buffer on ``LazyMemmapStorage``, ``SACLoss``
 (or :class:`agents.rl.objectives.JTPWMSACLoss`), ``SoftUpdate``, a CSV logger. Every ``checkpoint_every``
-frames it writes ``DIR/checkpoint.pt`` atomically (weights, optimisers, counters, random states and the
-replay buffer beside it) and ``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads);
-``--resume`` continues from the last checkpoint. Validation episodes (seeds ``VALIDATION_SEEDS``, never
+frames it writes the replay buffer into ``DIR/buffer_saved_<frames>_<updates>/``, then ``DIR/checkpoint.pt``
+atomically (weights, optimisers, counters, random states, and the name and step of that buffer) and
+``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads); ``--resume`` continues from the last
+checkpoint with the buffer it names. Validation episodes (seeds ``VALIDATION_SEEDS``, never
 trained on) are driven deterministically every ``eval_every`` frames. ``--backend ray --workers N
 [--address ADDR]`` collects through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`);
 the learner, logs and checkpoints stay in this process and are the same as the local backend's.
@@ -30,6 +31,11 @@ from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_st
                                   policy_payload, rng_state, save_checkpoint, set_rng_state, train_seed)
 
 CHECKPOINT_KIND = "unicve-sim checkpoint"
+#: saved replay buffers: ``buffer_saved_<frames>_<updates>/``, holding torchrl's dump and BUFFER_TAG
+BUFFER_PREFIX = "buffer_saved_"
+BUFFER_TAG = "unicve_step.json"
+#: what earlier versions wrote: one untagged buffer directory, replaced in place
+LEGACY_BUFFERS = ("buffer_saved", "buffer_saved.old", "buffer.tmp")
 
 
 def evaluate(actor, cfg: TrainConfig, task: str, seeds: tuple[int, ...]) -> dict[str, float]:
@@ -88,7 +94,8 @@ class Trainer:
         self.opt = make_optimisers(cfg, self.loss)
         self.bc_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.buffer_dir = out / "buffer"
-        shutil.rmtree(self.buffer_dir, ignore_errors=True)  # scratch space; the saved copy is buffer_saved/
+        shutil.rmtree(self.buffer_dir, ignore_errors=True)  # scratch space; the saved copies are BUFFER_PREFIX*
+        self.saved_buffer: str | None = None  # the buffer directory the checkpoint on disk names
         self.rb = ReplayBuffer(storage=LazyMemmapStorage(cfg.buffer_size, scratch_dir=self.buffer_dir / "scratch"),
                                sampler=RandomSampler(), batch_size=cfg.batch_size)
         self.frames = 0
@@ -113,26 +120,51 @@ class Trainer:
                 "history": json.dumps(self.history),
                 "policy": policy_payload(self.cfg, self.actor, self.frames, self.history[-1] if self.history else {})}
 
+    def buffer_tag(self) -> dict[str, int]:
+        """What identifies the replay buffer's state: the counters it changes with (``frames`` with every
+        batch added, ``updates`` with every sample drawn) and its length."""
+        return {"frames": self.frames, "updates": self.updates, "len": len(self.rb)}
+
     def save(self) -> None:
-        if len(self.rb):
-            tmp = self.out / "buffer.tmp"
-            shutil.rmtree(tmp, ignore_errors=True)
-            self.rb.dumps(tmp)
-            final = self.out / "buffer_saved"
-            old = self.out / "buffer_saved.old"
-            shutil.rmtree(old, ignore_errors=True)
-            if final.exists():
-                final.rename(old)
-            tmp.rename(final)
-            shutil.rmtree(old, ignore_errors=True)
-        save_checkpoint(self.out / CHECKPOINT, self.state())
+        """The replay buffer into a new directory named by its step, then the checkpoint naming it, then the
+        policy; older buffer directories are removed only after that. Killed at any moment, the directory
+        holds a checkpoint and the buffer it names, written at the same step (see :meth:`restore`)."""
+        tag = self.buffer_tag()
+        name = None
+        if tag["len"]:
+            name = f"{BUFFER_PREFIX}{tag['frames']:010d}_{tag['updates']:010d}"
+            if name != self.saved_buffer:  # same name: the same state, already on disk and named by the checkpoint
+                self._dump_buffer(self.out / name, tag)
+        save_checkpoint(self.out / CHECKPOINT, {**self.state(), "buffer": {"dir": name, **tag}})
+        self.saved_buffer = name
         save_checkpoint(self.out / POLICY, policy_payload(self.cfg, self.actor, self.frames,
                                                           self.history[-1] if self.history else {}))
+        self._remove_stale_buffers(keep=name)
+
+    def _dump_buffer(self, final: Path, tag: dict[str, int]) -> None:
+        from unicve_sim.io import atomic_dir, atomic_write_json
+
+        shutil.rmtree(final, ignore_errors=True)  # a save killed before its checkpoint: no checkpoint names it
+        with atomic_dir(final) as tmp:
+            self.rb.dumps(tmp)
+            (tmp / "prefetch.pkl").unlink(missing_ok=True)  # torchrl's (empty) prefetch queue, a pickle: never read
+            # the sizes too: a truncated memmap would be zero-filled back to its length, silently, on load
+            files = {str(q.relative_to(tmp)): q.stat().st_size for q in sorted(tmp.rglob("*")) if q.is_file()}
+            atomic_write_json(tmp / BUFFER_TAG, {**tag, "files": files})
+
+    def _remove_stale_buffers(self, keep: str | None) -> None:
+        """Every saved-buffer directory but ``keep``: older steps, saves killed before their checkpoint,
+        temporary directories, and the untagged ``buffer_saved/`` of earlier versions."""
+        for d in self.out.iterdir():
+            stale = d.name.startswith((BUFFER_PREFIX, f".{BUFFER_PREFIX}")) or d.name in LEGACY_BUFFERS
+            if stale and d.name != keep and d.is_dir():
+                shutil.rmtree(d, ignore_errors=True)
 
     def restore(self) -> None:
-        ck = load_checkpoint(self.out / CHECKPOINT)
+        path = self.out / CHECKPOINT
+        ck = load_checkpoint(path)
         if ck.get("kind") != CHECKPOINT_KIND:
-            raise ValueError(f"{self.out / CHECKPOINT} is not a training checkpoint")
+            raise ValueError(f"{path} is not a training checkpoint")
         saved = TrainConfig.from_dict(ck["config"])
         if not same_run(saved, self.cfg):
             raise ValueError(f"--resume with a different configuration than {self.out / 'config.json'}")
@@ -145,9 +177,68 @@ class Trainer:
         self.history = json.loads(ck["history"])
         self.worker_frames = [int(n) for n in ck.get("worker_frames", [0] * self.cfg.workers)]
         set_rng_state(ck["rng"])
-        saved_buffer = self.out / "buffer_saved"
-        if saved_buffer.exists():
-            self.rb.loads(saved_buffer)
+        if "buffer" in ck:
+            self._restore_buffer(path, ck["buffer"])
+            self._remove_stale_buffers(keep=self.saved_buffer)  # saves killed before their checkpoint
+        else:  # an earlier version's checkpoint; its buffer_saved/ stays until the first new save
+            self._restore_untagged_buffer(path)
+
+    def _restore_buffer(self, path: Path, info: dict[str, Any]) -> None:
+        """The buffer directory the checkpoint names, checked against the step it records; a missing,
+        mismatched or unreadable one is an error (resuming on an empty buffer would silently change the run)."""
+        from unicve_sim.io import read_json
+
+        expected = {k: int(info[k]) for k in ("frames", "updates", "len")}
+        if info["dir"] is None:
+            return  # the buffer was empty when the checkpoint was written
+        d = self.out / str(info["dir"])
+        if not d.is_dir():
+            raise ValueError(f"{path} names the replay buffer {d}, which is missing: restore that directory to "
+                             f"resume, or start a new run in another --out")
+        tag = read_json(d / BUFFER_TAG, "replay-buffer tag")
+        step = {k: tag.get(k) for k in expected} if isinstance(tag, dict) else tag
+        if step != expected:
+            raise ValueError(f"replay buffer {d} is from {step}, not from the checkpoint's step {expected}")
+        for rel, size in dict(tag.get("files", {})).items():
+            f = d / rel
+            have = f.stat().st_size if f.is_file() else None
+            if have != size:
+                raise ValueError(f"replay buffer file {f} is {'missing' if have is None else f'{have} bytes'}, "
+                                 f"written as {size} bytes: truncated or damaged")
+        pickles = sorted(str(q.relative_to(d)) for q in d.rglob("*") if q.suffix in (".pkl", ".pickle"))
+        if pickles:
+            raise ValueError(f"replay buffer {d} holds pickled files {pickles}: refused (a pickle can run code)")
+        self._load_buffer(d, expected["len"])
+        self.saved_buffer = d.name
+
+    def _restore_untagged_buffer(self, path: Path) -> None:
+        """A checkpoint from before the step tags: ``buffer_saved/`` is loaded if present, with a warning,
+        since which step it is from cannot be told (only its length is checked)."""
+        import sys
+
+        legacy = self.out / LEGACY_BUFFERS[0]
+        full = min(self.frames, self.cfg.buffer_size) if self.cfg.algo != "bc" else 0
+        if not legacy.is_dir():
+            if full:
+                print(f"warning: {path} predates replay-buffer tags and {legacy} is missing: resuming at "
+                      f"{self.frames} frames with an empty replay buffer", file=sys.stderr, flush=True)
+            return
+        self._load_buffer(legacy, None)
+        if len(self.rb) != full:
+            raise ValueError(f"replay buffer {legacy} holds {len(self.rb)} frames, but the checkpoint {path} at "
+                             f"{self.frames} frames needs {full}: it is from another step")
+        print(f"warning: {path} predates replay-buffer tags: loaded {legacy} ({len(self.rb)} frames, the right "
+              f"length; its step cannot be checked)", file=sys.stderr, flush=True)
+
+    def _load_buffer(self, d: Path, length: int | None) -> None:
+        try:
+            self.rb.loads(d)
+        except Exception as e:  # noqa: BLE001 - torchrl's json, memmap and shape errors alike
+            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            raise ValueError(f"cannot read replay buffer {d}: truncated or corrupt ({type(e).__name__}: "
+                             f"{first[:120]})") from None
+        if length is not None and len(self.rb) != length:
+            raise ValueError(f"replay buffer {d} holds {len(self.rb)} frames, its tag says {length}")
 
     # -- phases -------------------------------------------------------------------------------------------
     def load_expert_data(self) -> None:
