@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import struct
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -17,16 +19,33 @@ SOURCES = [p for d in ("unicve_sim", "agents", "tasks", "bench") for p in (ROOT 
 
 
 def _damaged(src: Path, tmp: Path) -> dict[str, Path]:
-    """Copies of ``src`` truncated to half, with flipped bytes in the middle, empty, and a text file."""
+    """Copies of ``src`` truncated to half, with flipped bytes in the middle, empty, a text file, and (a torch
+    zip) one bit flipped in the middle of its largest tensor, where only a checksum can see it."""
     data = src.read_bytes()
     out = {}
-    for kind, blob in (("truncated", data[: len(data) // 2]), ("empty", b""), ("text", b"not a checkpoint\n"),
-                       ("flipped", data[: len(data) // 2] + bytes(b ^ 0xFF for b in data[len(data) // 2:][:4096])
-                        + data[len(data) // 2 + 4096:])):
+    mid = len(data) // 2
+    cases = [("truncated", data[:mid]), ("empty", b""), ("text", b"not a checkpoint\n"),
+             ("flipped", data[:mid] + bytes(b ^ 0xFF for b in data[mid:][:4096]) + data[mid + 4096:])]
+    if zipfile.is_zipfile(src):
+        at = _middle_of_largest_record(src)
+        cases.append(("bit", data[:at] + bytes([data[at] ^ 0x10]) + data[at + 1:]))
+    for kind, blob in cases:
         p = tmp / f"{kind}{src.suffix}"
         p.write_bytes(blob)
         out[kind] = p
     return out
+
+
+def _middle_of_largest_record(path: Path) -> int:
+    """Offset in the file of the middle byte of the zip archive's largest record (a tensor's data)."""
+    with zipfile.ZipFile(path) as z:
+        info = max(z.infolist(), key=lambda i: i.file_size)
+    with open(path, "rb") as f:
+        f.seek(info.header_offset)
+        header = f.read(30)
+    name_len, extra_len = struct.unpack("<HH", header[26:30])
+    assert info.compress_type == zipfile.ZIP_STORED and info.file_size > 0
+    return info.header_offset + 30 + name_len + extra_len + info.file_size // 2
 
 
 def _clear(fn, path: Path) -> str:
@@ -49,23 +68,45 @@ def test_damaged_checkpoints_name_the_file(tmp_path):
              (ROOT / "assets/policies/bc_unprotected_left_turn.pt", lambda p: make_driver(f"policy:{p}")),
              (ROOT / "assets/world_model/jtpwm.pt", load_world_model)]
     for src, load in cases:
-        for kind, bad in _damaged(src, tmp_path).items():
-            if kind == "flipped":
-                continue  # bytes flipped inside a tensor's data load: torch's zip reader checks no CRC
-            _clear(load, bad)
+        damaged = _damaged(src, tmp_path)
+        assert set(damaged) == {"truncated", "empty", "text", "flipped", "bit"}
+        for kind, bad in damaged.items():
+            msg = _clear(load, bad)
+            if kind in ("flipped", "bit"):  # inside a tensor's data: caught by the zip's CRC-32 alone
+                assert "does not match its checksum" in msg, msg
     _clear(load_policy, tmp_path / "missing.pt")
+    import torch
+
+    # without the CRC check, torch itself loads the one-bit flip (a wrong weight, silently)
+    bit = _damaged(ROOT / "assets/policies/bc_unprotected_left_turn.pt", tmp_path)["bit"]
+    assert torch.load(bit, map_location="cpu", weights_only=True)["kind"] == "unicve-sim policy"
     # a well-formed file of the wrong kind: named, with the kind it holds
     wm = tmp_path / "wm_as_policy.pt"
     shutil.copy(ROOT / "assets/world_model/jtpwm.pt", wm)
     assert "not a unicve-sim policy" in _clear(load_policy, wm)
 
 
+def test_every_torch_file_carries_a_checksum_for_each_record(tmp_path):
+    """The CRC check needs torch.save's CRC-32s (``compute_crc32``, on by default): the shipped files and a
+    freshly written checkpoint carry one for every non-empty record."""
+    import torch
+
+    from agents.scripts.utils import save_checkpoint
+
+    save_checkpoint(tmp_path / "ck.pt", {"w": torch.arange(1000.0), "kind": "x"})
+    for f in [*sorted((ROOT / "assets").rglob("*.pt")), tmp_path / "ck.pt"]:
+        with zipfile.ZipFile(f) as z:
+            unchecked = [i.filename for i in z.infolist() if i.file_size and i.CRC == 0]
+        assert unchecked == [], (f, unchecked)
+
+
 def test_damaged_recogniser_checkpoint_names_the_file(tmp_path):
     from agents.recognition.train import load_bundle
 
     for kind, bad in _damaged(ROOT / "assets/recognition/hgnn_mstf.pt", tmp_path).items():
-        if kind != "flipped":  # see above
-            _clear(load_bundle, bad)
+        msg = _clear(load_bundle, bad)
+        if kind in ("flipped", "bit"):
+            assert "does not match its checksum" in msg, msg
 
 
 def test_damaged_episode_and_profile_json_name_the_file(tmp_path):

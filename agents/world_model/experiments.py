@@ -270,7 +270,7 @@ def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[
     from agents.world_model.calibrate import calibrate_checkpoints
     from agents.world_model.evaluate import evaluate_checkpoints
     from agents.world_model.plot import plot_reliability
-    from unicve_sim.io import atomic_write_json, atomic_write_text
+    from unicve_sim.io import atomic_write_json, atomic_write_text, read_torch
 
     torch.set_num_threads(1)
     if suite is not None:
@@ -283,9 +283,9 @@ def run_experiments(data_root: Path, out: Path, docs_dir: Path, seeds: Sequence[
         ck = out / f"jtpwm_seed{s}.pt"
         if not ck.exists():
             train(train_ds, ck, model_config, replace(base, steps=steps, seed=s), progress=progress)
-        if "temperature" not in torch.load(ck, map_location="cpu", weights_only=True):
+        if "temperature" not in read_torch(ck, "world-model checkpoint"):
             calibrate_checkpoints([ck], train_ds)  # a checkpoint from before calibration was part of training
-        meta = torch.load(ck, map_location="cpu", weights_only=True)
+        meta = read_torch(ck, "world-model checkpoint")
         infos.append({"seed": s, "train_wall_s": float(meta["train_wall_s"]), "steps": steps, "best": meta["metrics"],
                       **meta["meta"]})
     del train_ds

@@ -114,6 +114,8 @@ def train(data: Sequence[str | os.PathLike] | Dataset, out: str | os.PathLike, m
     """Train, keep the best validation checkpoint at ``out``; return its metrics and history."""
     from tqdm import tqdm
 
+    from unicve_sim.io import read_torch
+
     torch.set_num_threads(config.threads)
     ds = data if isinstance(data, Dataset) else load_dataset(list(data))
     wcfg = config.windows
@@ -169,7 +171,7 @@ def train(data: Sequence[str | os.PathLike] | Dataset, out: str | os.PathLike, m
                     "parameters": parameter_count(model), "meta": meta})
     bar.close()
     # the last history entries after the best step are recorded too
-    ck = torch.load(out, map_location="cpu", weights_only=True)
+    ck = read_torch(out, "world-model checkpoint")
     ck["history"] = history
     ck["train_wall_s"] = time.perf_counter() - t0
     if config.calibrate and len(va_rows):
