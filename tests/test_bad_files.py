@@ -209,7 +209,7 @@ NON_HELPER_WRITES = {
     "agents/scripts/utils.py": "save_checkpoint: temporary file, fsync, os.replace",
     "agents/world_model/train.py": "save_checkpoint: torch.save into a temporary path, then os.replace",
     "agents/data/store.py": "a temporary directory renamed onto the dataset when complete",
-    "agents/scripts/train.py": "the replay buffer's torchrl dumps into buffer.tmp, then renamed",
+    "agents/scripts/train.py": "the replay buffer: torchrl's dumps into unicve_sim.io.atomic_dir's directory",
     "bench/soak.py": "the per-episode progress log is appended to (a log); the summary is atomic",
     "bench/bench_recognition.py": "source files of a throwaway package in a temporary directory",
 }
@@ -230,8 +230,9 @@ def test_writes_go_through_the_atomic_helpers():
 
 
 def test_cli_writes_only_the_paths_it_was_given(tmp_path, monkeypatch):
-    """A run and a plot in an empty working directory: afterwards it holds exactly the two named files
-    (no MUJOCO_LOG.TXT, no default out/, no temporary file left behind)."""
+    """A run, a plot, an HTML replay, the vehicle report and a skeleton dataset in an empty working directory:
+    afterwards it holds exactly the named files (no MUJOCO_LOG.TXT, no default out/, no temporary file left
+    behind). ``train`` is checked the same way by tests/test_reliability.py's killed run."""
     from unicve_sim import cli
 
     work = tmp_path / "work"
@@ -241,5 +242,13 @@ def test_cli_writes_only_the_paths_it_was_given(tmp_path, monkeypatch):
                    "--json", "named/run.json"])
     assert rc == 0
     assert cli.main(["plot", "named/run.json", "--out", "named/plot.png"]) == 0
+    assert cli.main(["view", "crosswalk_yield", "--driver", "full_throttle", "--max-steps", "3",
+                     "--html", "named/replay.html"]) == 0
+    assert cli.main(["vehicle-report", "--json", "named/vehicle.json"]) == 0
+    assert cli.main(["skeletons", "generate", "--out", "named/skel", "--samples", "8", "--subjects", "2",
+                     "--frames", "10"]) == 0
     files = sorted(str(p.relative_to(work)) for p in work.rglob("*"))
-    assert files == ["named", "named/plot.png", "named/run.json"]
+    skel = sorted(f for f in files if f.startswith("named/skel/"))
+    assert skel and all(f.endswith((".npz", ".json")) for f in skel), skel
+    assert sorted(set(files) - set(skel)) == ["named", "named/plot.png", "named/replay.html", "named/run.json",
+                                              "named/skel", "named/vehicle.json"]

@@ -263,8 +263,10 @@ def test_training_killed_at_a_random_moment_resumes_from_its_last_checkpoint(tmp
     from agents.scripts.utils import load_checkpoint
 
     out = tmp_path / "run"
+    work = tmp_path / "work"  # the working directory: nothing may be written there (only into --out)
+    work.mkdir()
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(_train_cmd(out), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(_train_cmd(out), cwd=work, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
@@ -283,7 +285,7 @@ def test_training_killed_at_a_random_moment_resumes_from_its_last_checkpoint(tmp
     ck = load_checkpoint(out / "checkpoint.pt")  # never half-written: loads, weights only
     assert ck["kind"] == "unicve-sim checkpoint" and 60 <= ck["frames"] <= reached
     assert reached - ck["frames"] <= 60 + 30  # at most one checkpoint interval (and the batch in flight)
-    res = subprocess.run(_train_cmd(out, "--resume"), check=False, cwd=ROOT, env=env, capture_output=True, text=True,
+    res = subprocess.run(_train_cmd(out, "--resume"), check=False, cwd=work, env=env, capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     result = json.loads((out / "result.json").read_text())
@@ -293,6 +295,7 @@ def test_training_killed_at_a_random_moment_resumes_from_its_last_checkpoint(tmp
     # the killed run's checkpoint named a buffer of its own step; only the final one is left
     assert ck["buffer"]["frames"] == ck["frames"] and ck["buffer"]["len"] == ck["frames"]
     assert [d.name for d in out.glob("*buffer_saved*")] == [final["buffer"]["dir"]]
+    assert list(work.iterdir()) == []
 
 
 _WRITER = """

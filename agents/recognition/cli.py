@@ -65,7 +65,7 @@ def _experiments(a: argparse.Namespace) -> int:
 def _ship(a: argparse.Namespace) -> int:
     from agents.recognition.experiments import ship_checkpoint
 
-    print(json.dumps(ship_checkpoint(out_dir=a.out, progress=not a.no_progress), indent=2))
+    print(json.dumps(ship_checkpoint(out_dir=a.out, progress=not a.no_progress, docs_dir=a.docs), indent=2))
     return 0
 
 
@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("ship", help="reproduce the shipped checkpoint assets/recognition/hgnn_mstf.pt")
     s.add_argument("--out", default="out/recognition/ship", metavar="DIR",
                    help="dataset and run directory (default: %(default)s)")
+    s.add_argument("--docs", default="docs/recognition", metavar="DIR",
+                   help="where the confusion plot on fresh data goes, DIR/confusion/shipped_fresh_data.png "
+                        "(default: %(default)s)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
     s.set_defaults(func=_ship)
 

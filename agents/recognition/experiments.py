@@ -606,8 +606,9 @@ SHIP = {"samples": 1600, "data_seed": 0, "subjects": 40, "eval_samples": 800, "e
 
 
 def ship_checkpoint(out_dir: str | Path = "out/recognition/ship", progress: bool = True,
-                    asset: str | Path | None = None) -> dict[str, Any]:
-    """Train HGNN-MSTF on every sequence of its own dataset, evaluate it on a fresh one, copy it to assets/."""
+                    asset: str | Path | None = None, docs_dir: str | Path = "docs/recognition") -> dict[str, Any]:
+    """Train HGNN-MSTF on every sequence of its own dataset, evaluate it on a fresh one, copy it to assets/
+    (its confusion matrix on the fresh data: ``docs_dir/confusion/shipped_fresh_data.png``)."""
     from agents.recognition.data import load_dataset, tensor_set
     from agents.recognition.evaluate import evaluate_checkpoint
     from agents.recognition.intent import default_checkpoint
@@ -636,7 +637,7 @@ def ship_checkpoint(out_dir: str | Path = "out/recognition/ship", progress: bool
     with atomic_path(target) as tmp:
         shutil.copyfile(out / "run" / FINAL, tmp)
     ev = evaluate_checkpoint(target, fresh, target.with_name("hgnn_mstf_eval.json"),
-                             Path("docs/recognition/confusion/shipped_fresh_data.png"))
+                             Path(docs_dir) / "confusion" / "shipped_fresh_data.png")
     summary = {"checkpoint": str(target), "bytes": target.stat().st_size, "reproduce": command, **SHIP,
                "fresh_data_accuracy": ev["accuracy"], "parameters": ev["parameters"],
                "cpu_ms_per_sequence": 1e3 * ev["cpu_seconds_per_sequence"]}
