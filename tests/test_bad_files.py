@@ -138,7 +138,9 @@ def test_damaged_skeleton_npz_names_the_file(tmp_path):
     arrays, _ = load_skeleton_dataset(d)
     assert arrays["x"].shape == (1000,)
     data = (d / "arrays.npz").read_bytes()
-    for blob in (data[: len(data) // 2], b"", b"PK\x03\x04 not a zip"):
+    at = _middle_of_largest_record(d / "arrays.npz")  # one bit inside an array: the zip's CRC-32 sees it
+    bit = data[:at] + bytes([data[at] ^ 1]) + data[at + 1:]
+    for blob in (data[: len(data) // 2], b"", b"PK\x03\x04 not a zip", bit):
         (d / "arrays.npz").write_bytes(blob)
         with pytest.raises(ValueError, match=re.escape(str(d / "arrays.npz"))):
             load_skeleton_dataset(d)
