@@ -226,7 +226,8 @@ class Trainer:
         self._load_buffer(legacy, None)
         if len(self.rb) != full:
             raise ValueError(f"replay buffer {legacy} holds {len(self.rb)} frames, but the checkpoint {path} at "
-                             f"{self.frames} frames needs {full}: it is from another step")
+                             f"{self.frames} frames needs {full}: it is from another step (remove it to resume "
+                             f"with an empty replay buffer)")
         print(f"warning: {path} predates replay-buffer tags: loaded {legacy} ({len(self.rb)} frames, the right "
               f"length; its step cannot be checked)", file=sys.stderr, flush=True)
 
