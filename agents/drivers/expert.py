@@ -109,6 +109,9 @@ class Situation:
     actor_wid: np.ndarray
     actor_head: np.ndarray  # heading relative to the route
     d_plan: Callable[[np.ndarray], np.ndarray] = field(default=lambda s: np.zeros_like(np.asarray(s, float)))
+    #: route distance (m) from the front bumper to the nearest point a scenario constraint must reach from the
+    #: route's own lane (a pickup halt in a bay on its side): lane changes treat it like a stop line
+    stop_ahead: float = math.inf
 
     @property
     def n_actors(self) -> int:
@@ -292,8 +295,8 @@ class LaneChangePlanner:
                 self._ramp(sit, cfg, 0.0)
 
     def _neighbours(self, sit: Situation) -> tuple[bool, bool, float]:
-        """Whether the route lane has a left / right neighbour here, and the room (m) before the lane ends
-        or a signalised stop line comes."""
+        """Whether the route lane has a left / right neighbour here, and the room (m) before the lane ends,
+        a signalised stop line or a scenario's stop (``sit.stop_ahead``) comes."""
         route, task = sit.route, sit.task
         lane = route.network.lane(route.lane_at(sit.s))
         end = route.lane_offset(lane.id) + lane.length
@@ -301,6 +304,7 @@ class LaneChangePlanner:
         dist, _ = task.next_stop_line(sit.world)
         if math.isfinite(dist):
             room = min(room, dist)
+        room = min(room, sit.stop_ahead)
         if lane.kind == "connector":
             return False, False, 0.0
         return lane.left is not None, lane.right is not None, float(room)
@@ -418,7 +422,15 @@ class ExpertDriver:
 
     def _lateral(self, sit: Situation, cfg: ExpertConfig) -> None:
         """Scenario constraints may ask for a lateral offset (``lateral_target(sit, cfg)``: metres left of the
-        route's lane centre, or None); the first request wins over the planner's own lane changes."""
+        route's lane centre, or None); the first request wins over the planner's own lane changes. They may
+        also name a stop ahead that the bus must reach from its own lane (``stop_ahead(sit, cfg)``: metres
+        from the front bumper, or None): the planner does not overtake toward it and comes back in time."""
+        for c in self.constraints:
+            fn = getattr(c, "stop_ahead", None)
+            if fn is not None:
+                dist = fn(sit, cfg)
+                if dist is not None:
+                    sit.stop_ahead = min(sit.stop_ahead, float(dist))
         request = None
         for c in self.constraints:
             fn = getattr(c, "lateral_target", None)

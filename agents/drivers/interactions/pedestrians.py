@@ -136,6 +136,14 @@ class BusStopPickup:
         self._cache = (w, out)
         return out
 
+    def stop_ahead(self, sit: Situation, cfg: ExpertConfig) -> float | None:
+        """Distance from the front bumper to the halt while the bus still has to pull in: the bay is on the
+        route lane's side, so the lane-change planner must not take the bus into another lane before it."""
+        if self._phase != "idle":
+            return None
+        h = self.halt(sit, cfg)
+        return None if h is None else max(h[0] - sit.front, 0.0)
+
     def lateral_target(self, sit: Situation, cfg: ExpertConfig) -> float | None:
         """Pull in, stay, pull out. The expert ramps to a requested offset over ``lc_min_length_m`` at
         least, longer than a 40 m bay leaves for a 7 m bus: so the request first aims beyond where it
