@@ -13,7 +13,15 @@ import numpy as np
 import pytest
 
 from agents.drivers import make_driver
-from agents.drivers.expert import ExpertConfig, ExpertDriver, Limit, Situation, StopLine, travel_time
+from agents.drivers.expert import (
+    ExpertConfig,
+    ExpertDriver,
+    LaneChangePlanner,
+    Limit,
+    Situation,
+    StopLine,
+    travel_time,
+)
 from unicve_sim.cli import main
 from unicve_sim.road.signals import AMBER, GREEN, RED
 
@@ -84,6 +92,64 @@ def test_amber_and_the_dilemma_zone():
     assert _decide(StopLine(), 30.0, RED, 8.0) == ["stop_line"]
     assert _decide(StopLine(), 30.0, GREEN, 8.0) == []
     assert math.isfinite(ExpertConfig().amber_max_decel)
+
+
+class _LaneTask:
+    """Just what the lane-change planner reads: one straight lane with a left neighbour, no stop line."""
+
+    overtaking_allowed = True
+
+    class _Lane:
+        id, kind, left, right, length, width = "road/f0", "lane", "road/f1", None, 1000.0, 3.5
+
+    class _Route:
+        def __init__(self):
+            self.network = self
+
+        def lane(self, lane_id):
+            return _LaneTask._Lane
+
+        def lane_at(self, s):
+            return _LaneTask._Lane.id
+
+        def lane_offset(self, lane_id):
+            return 0.0
+
+    route = _Route()
+
+    def next_stop_line(self, w):
+        return math.inf, None
+
+
+def _behind_slow_car(stop_ahead: float) -> Situation:
+    """The bus at 10 m/s, 30 m behind a car at 3 m/s in its lane; ``stop_ahead`` m to a scenario's stop."""
+    one = np.ones(1)
+    sit = Situation(task=_LaneTask(), world=_W(), route=_LaneTask.route, s=0.0, d=0.0, front=5.4, rear=-1.6, v=10.0,
+                    v_cruise=11.6, lane_width=3.5, actor_s=one * 37.6, actor_d=one * 0.0, actor_v=one * 3.0,
+                    actor_len=one * 4.5, actor_wid=one * 1.8, actor_head=one * 0.0)
+    sit.stop_ahead = stop_ahead
+    return sit
+
+
+def test_no_overtaking_toward_a_scenario_stop():
+    """A slow leader is overtaken after ``slow_leader_s``, but not with a scenario's stop (a pickup halt in a bay
+    on the lane's side) within ``lc_clear_ahead_m`` + 40 m; in the other lane, that stop brings the bus back."""
+    cfg = ExpertConfig()
+    for stop_ahead, overtakes in ((math.inf, True), (cfg.lc_clear_ahead_m + 45.0, True),
+                                  (cfg.lc_clear_ahead_m + 35.0, False), (57.0, False)):
+        planner = LaneChangePlanner()
+        for _ in range(int(cfg.slow_leader_s / 0.1) + 2):
+            planner.update(_behind_slow_car(stop_ahead), cfg)
+        assert (planner.d_to == 3.5) is overtakes, stop_ahead
+    planner = LaneChangePlanner()
+    planner.d_to = 3.5  # overtaking, the change complete
+    sit = _behind_slow_car(math.inf)
+    sit.d, sit.actor_s, sit.actor_v = 3.5, np.array([65.4]), np.array([8.0])  # 60 m ahead in the route's lane
+    planner.update(sit, cfg)
+    assert planner.d_to == 3.5  # the car there is still slow and near: stays out
+    sit.stop_ahead = 57.0
+    planner.update(sit, cfg)
+    assert planner.d_to == 0.0  # the stop comes: back into the route's lane
 
 
 @pytest.mark.parametrize("task", ["car_following", "lane_change", "right_turn"])
