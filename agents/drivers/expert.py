@@ -5,8 +5,9 @@ observation, and is built to be extended by later scenarios:
 
 * a **lateral planner** picks the target lateral offset along the route (0 = the route's lane,
   +-lane width = a neighbour); :class:`LaneChangePlanner` overtakes a slow leader when the target
-  lane's gaps are acceptable (THW and TTC to its leader and follower) and returns when the route lane
-  is free again, aborting a change that becomes unsafe;
+  lane's gaps are acceptable (THW and TTC to its leader and follower) and no stop line, lane end or
+  scenario stop (``Situation.stop_ahead``) is near, and returns when the route lane is free again or such
+  a stop comes, aborting a change that becomes unsafe;
 * a list of **constraints**, each returning :class:`Limit` s (a speed cap, or a point to stop behind
   with its speed): cruise speed and speed limits ahead, curvature ahead, the leader in the swept
   corridor, the stop line (red; amber when it can stop comfortably or could not clear the line before

@@ -12,7 +12,10 @@ intends to board and who intends to cross, which the scripts know before any ges
   (``PICKUP_DECEL``, the paper's 0.9 m/s^2), pull into the bay (a ``lateral_target`` of the bay offset)
   and stop with the door as near the passenger as the bay allows (room to pull in and out, a gap to
   any vehicle already in the bay); hold until everyone who asked has boarded, then pull out (below
-  ``PULL_OUT_SPEED``) back into the lane. Nobody asking: no constraint, the bus drives past.
+  ``PULL_OUT_SPEED``) back into the lane. Nobody asking: no constraint, the bus drives past. Until it
+  pulls in, the halt is a stop ahead for the lane-change planner (``stop_ahead``): the bay is on the
+  route lane's side, so the bus does not overtake toward it (an overtake there left it swinging back
+  across a queue into the bay, held half in it) and an overtake under way comes back in time.
 """
 
 from __future__ import annotations
