@@ -259,8 +259,10 @@ def plot_curves(out: dict[str, Any], path: Path) -> None:
         runs = [h for k, h in out["curves"].items() if k.startswith(f"{algo}_seed")]
         if not runs:
             continue
-        shift = 0 if algo == "bc" else out["warm_start_frames"]  # RL: expert frames cloned, then its own
-        runs = [[{**p, "frames": p["frames"] + shift} for p in h] for h in runs]
+        if algo == "bc":  # charged every recorded expert frame, the dropped episodes' included
+            runs = [[{**p, "frames": out["expert_frames"]} for p in h] for h in runs]
+        else:  # RL: the expert frames recorded for its warm start, then its own
+            runs = [[{**p, "frames": p["frames"] + out["warm_start_frames"]} for p in h] for h in runs]
         for h in runs:
             ax.plot([p["frames"] for p in h], [p["driving_score"] for p in h], color=c, alpha=0.35, lw=1)
         n = min(len(h) for h in runs)
@@ -274,7 +276,7 @@ def plot_curves(out: dict[str, Any], path: Path) -> None:
             ds = np.array([[p["driving_score"] for p in h[:n]] for h in runs])
             ax.plot(fr, ds.mean(0), color=c, lw=2.5, label=f"{algo} (mean of {len(runs)})")
             ax.fill_between(fr, ds.mean(0) - ds.std(0), ds.mean(0) + ds.std(0), color=c, alpha=0.12)
-    ax.set_xlabel("environment frames (expert frames cloned + own frames)")
+    ax.set_xlabel("environment frames (expert frames recorded + own frames)")
     ax.set_ylabel("validation DS")
     ax.set_title(f"{out['task']}: validation driving score during training")
     ax.set_ylim(0, 105)
