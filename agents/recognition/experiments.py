@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ import numpy as np
 
 from agents.recognition.data import PROTOCOLS, InputConfig
 from agents.recognition.models import MODEL_NAMES
+from agents.worker_pool import worker_pool
 from unicve_sim.io import atomic_write_json, atomic_write_text
 from unicve_sim.validation import check_fields
 
@@ -188,7 +189,7 @@ def _run_all(specs: list[dict[str, Any]], jobs: int, bar) -> list[dict[str, Any]
     env_threads = os.environ.get("OMP_NUM_THREADS")
     os.environ["OMP_NUM_THREADS"] = "1"
     try:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        with worker_pool(jobs, mp_context=mp.get_context("spawn")) as pool:
             futures = [pool.submit(_run_one, spec) for spec in specs]
             out = []
             for f in as_completed(futures):

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 
 from agents.scripts.config import TEST_SEED_BASE, TrainConfig
+from agents.worker_pool import worker_pool
 
 ALGOS = ("unicve", "sac", "bc")
 EXPERT_SEED = 2000
@@ -183,7 +183,7 @@ def main(argv=None) -> int:
                               init_random_frames=0, world_model=a.world_model if algo == "unicve" else None,
                               blend=a.blend, bc_lambda=a.bc_lambda, critic_warmup_updates=a.critic_warmup)
             jobs[(algo, seed)] = (cfg, a.out / "runs" / f"{algo}_seed{seed}")
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+    with worker_pool(a.workers) as pool:
         futures = {k: pool.submit(run_one, cfg, path) for k, (cfg, path) in jobs.items()}
         results = {k: f.result() for k, f in futures.items()}
     print(f"training done ({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
     drivers = {f"{algo}_seed{seed}": (f"policy:{path / 'policy.pt'}", path / "test_eval.json")
                for (algo, seed), (_, path) in jobs.items()}
     drivers.update({d: (d, a.out / f"{d}_test_eval.json") for d in ("expert", "no_interaction")})
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+    with worker_pool(a.workers) as pool:
         futures = {name: pool.submit(evaluate_policy, drv, a.task, test_seeds, cache)
                    for name, (drv, cache) in drivers.items()}
         evals = {name: f.result() for name, f in futures.items()}

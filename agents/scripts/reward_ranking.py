@@ -14,11 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from agents.worker_pool import worker_pool
 
 TASKS = ("unprotected_left_turn", "bus_stop_pickup", "narrow_road_encounter", "crosswalk_yield",
          "overtake_lane_change", "bus_route")
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     # the longest task first so the pool stays busy
     order = sorted(a.tasks, key=lambda t: t != "bus_route")
-    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+    with worker_pool(a.workers) as pool:
         futures = {t: pool.submit(run_task, t, tuple(a.drivers), seeds, a.intention) for t in order}
         rows = []
         for t in a.tasks:
