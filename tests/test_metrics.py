@@ -487,6 +487,24 @@ def test_profile_recorder_columns():
         rec.record(10.0, 1.0, 0.0, tti_s={"car_1": float("nan"), "car_2": 1.0}, signal_phase=0.0)
 
 
+def test_profile_recorder_keeps_every_row_past_its_buffer():
+    """The recorder's array doubles when full: rows after each growth keep their values and order, and
+    an episode record holds read-only arrays that it writes out as lists."""
+    n = 3 * ProfileRecorder.INITIAL_ROWS + 7
+    rec = ProfileRecorder()
+    for k in range(n):
+        rec.record(0.1 * (k + 1), 5.0, 0.0, tti_s={"car_1": float(k)}, signal_phase=float(k % 3))
+    arr = rec.as_arrays()
+    assert len(rec) == n and len(arr["time_s"]) == n
+    np.testing.assert_allclose(arr["time_s"], 0.1 * (np.arange(n) + 1))
+    np.testing.assert_allclose(arr["signal_phase"], np.arange(n) % 3)
+    snap = rec.snapshot()
+    assert not snap["columns"]["time_s"].flags.writeable
+    back = ProfileRecorder.from_dict(snap)
+    assert back.to_dict() == rec.to_dict()
+    assert isinstance(rec.to_dict()["columns"]["time_s"], list)
+
+
 def test_profile_json_csv_round_trip(tmp_path):
     rec = _recorder()
     rec.to_json(tmp_path / "p.json")

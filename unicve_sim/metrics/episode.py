@@ -28,7 +28,7 @@ class EpisodeRecord:
 
     result: RouteResult
     infractions: tuple[Infraction, ...]
-    profiles: Mapping[str, Any] | None = None  # ProfileRecorder.to_dict() snapshot
+    profiles: Mapping[str, Any] | None = None  # ProfileRecorder.snapshot(): columns as read-only arrays
     meta: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -47,9 +47,9 @@ class EpisodeRecord:
         object.__setattr__(self, "infractions", infs)
         prof = self.profiles
         if isinstance(prof, ProfileRecorder):
-            prof = prof.to_dict()
+            prof = prof.snapshot()
         elif prof is not None:
-            prof = ProfileRecorder.from_dict(prof).to_dict()  # validates
+            prof = ProfileRecorder.from_dict(prof).snapshot()  # validates
         object.__setattr__(self, "profiles", prof)
         object.__setattr__(self, "meta", types.MappingProxyType(dict(self.meta)))
 
@@ -72,7 +72,7 @@ class EpisodeRecord:
         return {
             "result": self.result.to_dict(),
             "infractions": [i.to_dict() for i in self.infractions],
-            "profiles": self.profiles,
+            "profiles": None if self.profiles is None else ProfileRecorder.from_dict(self.profiles).to_dict(),
             "meta": dict(self.meta),
         }
 

@@ -91,16 +91,31 @@ class ProfileRecorder:
     kept; JSON writes them as ``Infinity`` (Python's json), CSV as ``inf``.
     """
 
+    #: Rows the buffer starts with; it doubles when full.
+    INITIAL_ROWS = 256
+
     def __init__(self) -> None:
         self._channels: tuple[str, ...] | None = None
-        self._rows: list[tuple[float, ...]] = []
+        # one float64 row a step in a growing array: a long episode's profile is 8 bytes a value, not a
+        # tuple of Python floats (about 4x that, in small-object arenas the process keeps after the episode)
+        self._data = np.empty((0, 0))
+        self._n = 0
 
     @property
     def channels(self) -> tuple[str, ...]:
         return self._channels or CORE_CHANNELS
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return self._n
+
+    def _append(self, values: Sequence[float]) -> None:
+        if self._n == len(self._data):
+            grown = np.empty((max(self.INITIAL_ROWS, 2 * len(self._data)), len(values)))
+            if self._n:
+                grown[: self._n] = self._data[: self._n]
+            self._data = grown
+        self._data[self._n] = values
+        self._n += 1
 
     def record(
         self,
@@ -143,8 +158,8 @@ class ProfileRecorder:
             if math.isnan(fv):
                 raise ValueError(f"extra channel {k!r} is NaN")
             row[k] = fv
-        if self._rows and row["time_s"] <= self._rows[-1][0]:
-            raise ValueError(f"time_s must increase: got {row['time_s']!r} after {self._rows[-1][0]!r}")
+        if self._n and row["time_s"] <= self._data[self._n - 1, 0]:
+            raise ValueError(f"time_s must increase: got {row['time_s']!r} after {float(self._data[self._n - 1, 0])!r}")
         if self._channels is None:
             self._channels = tuple(row)
         elif set(row) != set(self._channels):
@@ -153,12 +168,20 @@ class ProfileRecorder:
             raise ValueError(
                 f"row channels differ from the first row: missing {missing}, unexpected {unexpected}"
             )
-        self._rows.append(tuple(row[c] for c in self._channels))
+        self._append([row[c] for c in self._channels])
 
     def as_arrays(self) -> dict[str, np.ndarray]:
-        """One float array per channel, in channel order."""
-        data = np.asarray(self._rows, dtype=float).reshape(len(self._rows), len(self.channels))
+        """One float array per channel, in channel order (copies)."""
+        data = self._data[: self._n]
         return {c: data[:, i].copy() for i, c in enumerate(self.channels)}
+
+    def snapshot(self) -> dict[str, Any]:
+        """``to_dict``'s layout with read-only arrays for columns: what an episode record keeps in memory
+        (converted to lists only when it is written)."""
+        cols = self.as_arrays()
+        for a in cols.values():
+            a.flags.writeable = False
+        return {"channels": list(self.channels), "columns": cols}
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -177,7 +200,8 @@ class ProfileRecorder:
             raise ValueError(f"profile columns have different lengths: {sorted(n)}")
         rec = cls()
         rec._channels = channels
-        rec._rows = [tuple(float(x) for x in row) for row in zip(*cols)]
+        rec._data = np.stack(cols, axis=1) if cols else np.empty((0, 0))
+        rec._n = len(rec._data)
         return rec
 
     def to_json(self, path: str | os.PathLike) -> None:
@@ -191,7 +215,7 @@ class ProfileRecorder:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.channels)
-        for row in self._rows:
+        for row in self._data[: self._n].tolist():
             w.writerow([repr(x) for x in row])
         atomic_write_text(path, buf.getvalue())
 
