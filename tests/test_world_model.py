@@ -225,6 +225,10 @@ def test_forward_equals_the_written_out_model(data_dir):
     ds = load_dataset(data_dir / "cf")
     b = gather_windows(ds.transitions, ds.map, window_starts(ds.transitions)[:6], WindowConfig(agents=4, map_tokens=8))
     b = {k: v.double() if v.is_floating_point() else v for k, v in b.items()}
+    b["valid"][1, 1] = False  # a gap between present agents (packing must not assume present slots come first)
+    b["valid"][2, 2:] = False
+    v = b["valid"]
+    assert (~v).any() and v.any()
     with torch.random.fork_rng():
         torch.manual_seed(1)
         m = JTPWM(ModelConfig(d_model=16, layers=2, heads=4, modes=3)).double()
@@ -234,9 +238,16 @@ def test_forward_equals_the_written_out_model(data_dir):
     for use_plan in (torch.zeros(6, dtype=torch.bool), torch.ones(6, dtype=torch.bool),
                      torch.tensor([True, False, True, False, False, True])):
         with torch.no_grad():
-            for got, want in zip(m(b, use_plan), _written_out(m, b, use_plan)):
-                torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
-            _, probs = m.predict(b, use_plan)
+            (loc, scale, logits), (w_loc, w_scale, w_logits) = m(b, use_plan), _written_out(m, b, use_plan)
+            for got, want in ((loc, w_loc), (scale, w_scale)):  # present agents: the written-out function
+                torch.testing.assert_close(got.transpose(1, 2)[v], want.transpose(1, 2)[v], rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(logits, w_logits, rtol=1e-5, atol=1e-5)
+            # absent agents are not predicted: their constant-velocity extrapolation, scale 1
+            cv = cv_rollout(b["hist"])[:, None].expand_as(loc)
+            torch.testing.assert_close(loc.transpose(1, 2)[~v], cv.transpose(1, 2)[~v], rtol=1e-5, atol=1e-5)
+            assert (scale.transpose(1, 2)[~v] == 1).all()
+            p_loc, probs = m.predict(b, use_plan)
+            assert torch.equal(p_loc, loc)
             torch.testing.assert_close(probs, torch.softmax(_written_out(m, b, use_plan)[2], -1), rtol=1e-5, atol=1e-5)
 
 

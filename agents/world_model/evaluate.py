@@ -102,15 +102,20 @@ def aggregate(per_model: list[dict]) -> dict:
 
 
 def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batch: int = 64, repeats: int = 50,
-                   use_plan: bool = True) -> dict:
-    """Median wall time of ``model.predict`` on ``batch`` scenes on one thread (what the critic calls)."""
+                   use_plan: bool = True, all_present: bool = False) -> dict:
+    """Median wall and thread time of ``model.predict`` on ``batch`` scenes on one thread (what the critic
+    calls), the scenes' windows spread evenly over ``ds``. The model's cost grows with the agents present
+    (its per-agent layers run on those only): ``present_agents`` is their mean a scene, and
+    ``all_present`` marks every slot present (the worst case, what a dense 8-agent scene costs)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         rows = window_starts(ds.transitions, 1)
-        if len(rows) < batch:
-            rows = rows.repeat(batch // max(len(rows), 1) + 1)
-        b = gather_windows(ds.transitions, ds.map, rows[:batch], wcfg)
+        if len(rows) == 0:
+            raise ValueError("the dataset has no complete window to time on")
+        b = gather_windows(ds.transitions, ds.map, rows[torch.linspace(0, len(rows) - 1, batch).long()], wcfg)
+        if all_present:
+            b["valid"] = torch.ones_like(b["valid"])
         ts, cpu = [], []
         with torch.inference_mode():
             for _ in range(5):
@@ -123,7 +128,9 @@ def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batc
     finally:
         torch.set_num_threads(threads)
     return {"batch": batch, "modes": int(model.config.modes), "agents": wcfg.agents, "map_tokens": wcfg.map_tokens,
-            "median_ms": 1000 * float(np.median(ts)), "median_thread_ms": 1000 * float(np.median(cpu)), "p90_ms": 1000 * float(np.percentile(ts, 90)),
+            "present_agents": float(b["valid"].float().sum(1).mean()),
+            "median_ms": 1000 * float(np.median(ts)), "median_thread_ms": 1000 * float(np.median(cpu)),
+            "p90_ms": 1000 * float(np.percentile(ts, 90)),
             "parameters": int(sum(p.numel() for p in model.parameters()))}
 
 

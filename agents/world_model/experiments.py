@@ -191,7 +191,8 @@ def results_markdown(res: dict, train_info: list[dict], command: str) -> str:
     lines += ["", "## Size, speed, training", "",
               f"- parameters: {res['parameters']:,}",
               f"- inference (`JTPWM.predict`, with the plan token): batch of {inf['batch']} scenes, M = {inf['modes']}, "
-              f"{inf['agents']} agents and {inf['map_tokens']} map tokens a scene, one CPU thread: median "
+              f"{inf['agents']} agent slots ({inf.get('present_agents', inf['agents']):.1f} present on average) and "
+              f"{inf['map_tokens']} map tokens a scene, one CPU thread: median "
               f"{inf['median_ms']:.2f} ms wall, {inf['median_thread_ms']:.2f} ms thread CPU time (p90 {inf['p90_ms']:.2f} ms wall) "
               "on the shared 2-core machine",
               "- training: " + "; ".join(f"seed {t['seed']}: {t['train_wall_s'] / 60:.1f} min, {t['steps']} steps, "

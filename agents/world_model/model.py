@@ -25,6 +25,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import torch
@@ -77,7 +78,7 @@ def cv_rollout(hist: torch.Tensor) -> torch.Tensor:
 
 class Attention(nn.Module):
     """Multi-head attention (query, key-value and output projections) over a context of a few dozen
-    tokens; the attention itself is ``F.scaled_dot_product_attention`` with an additive mask."""
+    tokens; the attention itself is ``attend`` with an additive mask."""
 
     def __init__(self, d: int, heads: int):
         super().__init__()
@@ -87,39 +88,43 @@ class Attention(nn.Module):
         self.o = nn.Linear(d, d)
 
     def forward(self, x: torch.Tensor, ctx: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        """``keep (B,1,1,Lk)``: the additive mask of ``keep_mask``."""
-        k, v = split_kv(self.kv(ctx), self.h)
+        """``keep (B,1,Lk)``: the additive mask of ``keep_mask``."""
+        k, v = split_kv(self.kv(ctx))
         return self.o(attend(self.q(x), k, v, keep, self.h))
 
 
-def split_kv(kv: torch.Tensor, heads: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Keys and values (B,h,Lk,dh) as views of a projected (B,Lk,2d) tensor (no copy)."""
-    B, Lk, d2 = kv.shape
-    k, v = kv.view(B, Lk, 2, heads, d2 // (2 * heads)).permute(2, 0, 3, 1, 4)
-    return k, v
+def split_kv(kv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Keys and values (B,Lk,d) as views of a projected (B,Lk,2d) tensor (no copy)."""
+    d = kv.shape[-1] // 2
+    return kv[..., :d], kv[..., d:]
+
+
+@functools.lru_cache(maxsize=8)
+def _head_mask(heads: int, d: int, dtype: torch.dtype) -> torch.Tensor:
+    """(h,d): 1 on the channels of head h."""
+    return torch.repeat_interleave(torch.eye(heads, dtype=dtype), d // heads, dim=1)
 
 
 def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, keep: torch.Tensor, heads: int) -> torch.Tensor:
-    """Multi-head attention of projected queries (B,Lq,d) over split keys and values (B,h,Lk,dh)."""
+    """Multi-head attention of projected queries (B,Lq,d) over keys and values (B,Lk,d), the same function
+    as ``F.scaled_dot_product_attention`` over split heads. Each head's queries are the full-width query
+    with the other heads' channels zeroed, stacked as (B, h*Lq, d): two batched matmuls of B items cover
+    every head, where split heads make B*h tiny ones and the transposed copies that feed them (3x the
+    time of the whole attention on a CPU thread at these sizes). ``keep (B,1,Lk)``: additive mask."""
     B, Lq, d = q.shape
-    qh = q.view(B, Lq, heads, d // heads).transpose(1, 2)
-    out = nn.functional.scaled_dot_product_attention(qh, k, v, attn_mask=keep)
-    return out.transpose(1, 2).reshape(B, Lq, d)
+    hm = _head_mask(heads, d, q.dtype)
+    qh = (q[:, None] * hm[None, :, None]).view(B, heads * Lq, d)
+    scores = torch.baddbmm(keep, qh, k.transpose(1, 2), alpha=(d // heads) ** -0.5)
+    out = torch.bmm(scores.softmax(-1), v).view(B, heads, Lq, d)
+    return (out * hm[None, :, None]).sum(1)
 
 
 def keep_mask(present: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """(B,L) presence -> the (B,1,1,L) additive attention mask (0 kept, -inf dropped), made once for every
-    block and head; the first key is always kept (never a softmax over nothing). ``dtype`` must be the
-    queries' (torch 2.13's CPU kernel returns wrong values for a float32 mask with float64 queries)."""
+    """(B,L) presence -> the (B,1,L) additive attention mask (0 kept, -inf dropped), made once for every
+    block and head; the first key is always kept (never a softmax over nothing)."""
     keep = present.clone()
     keep[:, 0] = True
-    return torch.where(keep, 0.0, float("-inf")).to(dtype)[:, None, None, :]
-
-
-def _mlp_scaled(net: nn.Sequential, x: torch.Tensor, scale: float) -> torch.Tensor:
-    """``net(x * scale)`` for a two-layer ``mlp``, the scale folded into its first weights."""
-    h = nn.functional.linear(x, net[0].weight * scale, net[0].bias).relu_()
-    return net[2](h)
+    return torch.where(keep, 0.0, float("-inf")).to(dtype)[:, None, :]
 
 
 class Block(nn.Module):
@@ -133,13 +138,48 @@ class Block(nn.Module):
         self.ff = mlp(d, 2 * d, d)
         self.n1, self.n2, self.n3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
 
-    def forward(self, q, map_k, map_v, map_keep, ctx_extra, ctx_keep):
-        """``map_k``, ``map_v``: the map's keys and values, split into heads once for every block."""
+    def forward(self, q, pack: Packing, map_k, map_v, map_keep, plan_kv, ctx_keep, qkv_w, qkv_b):
+        """``q (P,d)``: the present agents' rows (see :class:`Packing`); ``map_k``, ``map_v``: the map's keys
+        and values, projected once for every block; ``plan_kv (B,1,2d)``: the plan token's;
+        ``qkv_w``, ``qkv_b``: the self-attention's query and key-value projections as one."""
         h = self.n1(q)
-        q = q + self.cross_o(attend(self.cross_q(h), map_k, map_v, map_keep, self.self_attn.h))
-        h = self.n2(q)
-        q = q + self.self_attn(h, torch.cat([h, ctx_extra], 1), ctx_keep)
+        q = q + self.cross_o(pack.gather(attend(pack.scatter(self.cross_q(h)), map_k, map_v, map_keep,
+                                                self.self_attn.h)))
+        sa = self.self_attn
+        d = q.shape[-1]
+        qkv = pack.scatter(nn.functional.linear(self.n2(q), qkv_w, qkv_b))  # (B,N',3d)
+        k, v = split_kv(torch.cat([qkv[..., d:], plan_kv], 1))
+        q = q + sa.o(pack.gather(attend(qkv[..., :d], k, v, ctx_keep, sa.h)))
         return q + self.ff(self.n3(q))
+
+
+class Packing:
+    """Where a batch's present agents sit: the per-agent layers run on their rows only (a scene of the
+    route holds 2-3 of its 8 slots on average), and the attention scatters them into a (B, N', .) layout
+    whose N' is the last slot any scene fills. Absent agents were masked out of every attention and the
+    scene pooling before, so the present agents' outputs are the same function."""
+
+    def __init__(self, valid: torch.Tensor):
+        self.B, self.N = valid.shape
+        slots = torch.arange(1, self.N + 1)
+        self.width = max(1, int((valid * slots).amax())) if valid.numel() else 1  # N'
+        self.b, self.n = valid.nonzero(as_tuple=True)  # (P,), row-major
+        self.flat = self.b * self.N + self.n  # into (B*N)
+        self.rows = self.b * self.width + self.n  # into (B*N')
+        self.count = valid.sum(1)  # (B,)
+
+    def take(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,N,...) -> the present rows (P,...)."""
+        return x.reshape(self.B * self.N, *x.shape[2:])[self.flat]
+
+    def scatter(self, x: torch.Tensor) -> torch.Tensor:
+        """(P,c) -> (B,N',c), zeros where no agent is."""
+        out = x.new_zeros(self.B * self.width, x.shape[-1])
+        return out.index_copy_(0, self.rows, x).view(self.B, self.width, -1)
+
+    def gather(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,N',c) -> (P,c)."""
+        return x.reshape(self.B * self.width, -1)[self.rows]
 
 
 def _point_operator(points: int) -> torch.Tensor:
@@ -191,75 +231,114 @@ class JTPWM(nn.Module):
         self.register_buffer("_growth", 1 + torch.arange(HORIZON, dtype=torch.float32) * DT, persistent=False)
         assert PLAN_KNOTS == tuple(range(4, HORIZON, 5))  # sliced as plan[:, 4::5] below
 
-    def encode(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool) -> torch.Tensor:
-        """Agent features (B,N,d) after the attention blocks."""
+    def _folded(self) -> dict[str, torch.Tensor]:
+        """The fixed linear steps folded into the weights they meet (see the class docstring). Without
+        gradients (inference, the critic) they are computed once and reused until a parameter changes."""
+        if torch.is_grad_enabled():
+            return self._fold()
+        version = tuple(p._version for p in self.parameters())
+        cache = getattr(self, "_fold_cache", None)
+        if cache is None or cache[0] != version:
+            cache = (version, self._fold())
+            object.__setattr__(self, "_fold_cache", cache)  # plain attribute: not a module, buffer or state
+        return cache[1]
+
+    def _fold(self) -> dict[str, torch.Tensor]:
+        d = self.config.d_model
+        t1, t2, p1, p2 = self.track[0], self.track[2], self.point[0], self.point[2]
+        out = {
+            "track_w": t1.weight * self._track_cols,
+            # the track encoder's output bias, the class and the role embeddings: one table row
+            "track_table": (self.kind.weight[:, None] + self.role.weight[None] + t2.bias).view(-1, d),
+            "point_w": p1.weight @ self._point_op,
+            "map_table": (self.token_type.weight[:, None] + self.signal.weight[None] + p2.bias).view(-1, d),
+            "plan_w": self.plan[0].weight / POS_SCALE,
+            "plan_rel_w": self.plan_rel[0].weight / POS_SCALE,
+            "mode_e": self.mode.weight @ self.hidden.weight.T,  # (M,d)
+            # the location head's steps summed over the horizon (a cumsum of a linear map is a linear map)
+            "loc_w": self.loc_head.weight.view(HORIZON, 2, -1).cumsum(0).view(HORIZON * 2, -1),
+            "loc_b": self.loc_head.bias.view(HORIZON, 2).cumsum(0).view(-1),
+        }
+        for i, blk in enumerate(self.blocks):
+            sa = blk.self_attn
+            out[f"qkv_w{i}"] = torch.cat([sa.q.weight, sa.kv.weight])
+            out[f"qkv_b{i}"] = torch.cat([sa.q.bias, sa.kv.bias])
+        return out
+
+    def encode(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool) -> tuple[torch.Tensor, Packing]:
+        """The present agents' features (P,d) after the attention blocks, and where they sit."""
         F = nn.functional
         hist, valid = batch["hist"], batch["valid"]
         B, N = valid.shape
-        d = self.config.d_model
-        # track encoder on [hist x, y, vx, vy / POS_SCALE; size / 5] (scaling folded into its first layer);
-        # its output bias, the class and the role embeddings are one table row, added inside the matmul
-        t1, t2 = self.track[0], self.track[2]
-        feat = torch.cat([hist.reshape(B, N, -1), batch["size"]], -1)
-        x = F.linear(feat, t1.weight * self._track_cols, t1.bias).relu_()
-        table = (self.kind.weight[:, None] + self.role.weight[None] + t2.bias).view(-1, d)
-        role = (torch.arange(N) > 0).long()  # 0 = the bus's slot
-        extra = F.embedding(batch["kind"] * 2 + role, table)
-        q = torch.addmm(extra.view(B * N, d), x.view(B * N, -1), t2.weight.T).view(B, N, d)
+        w = self._folded()
+        pack = Packing(valid)
+        # track encoder on [hist x, y, vx, vy / POS_SCALE; size / 5] (scaling folded into its first layer)
+        last = pack.take(hist[:, :, -1])  # (P,7)
+        feat = torch.cat([pack.take(hist.reshape(B, N, -1)), pack.take(batch["size"])], -1)
+        x = F.linear(feat, w["track_w"], self.track[0].bias).relu_()
+        extra = F.embedding(pack.take(batch["kind"]) * 2 + (pack.n > 0).long(), w["track_table"])  # role 0: the bus
+        q = torch.addmm(extra, x, self.track[2].weight.T)
         # map encoder: the point MLP's first layer acts on the raw points (scaling, segments folded in)
-        p1, p2 = self.point[0], self.point[2]
         K = batch["map_pts"].shape[1]
-        x = F.linear(batch["map_pts"].reshape(B, K, -1), p1.weight @ self._point_op, p1.bias).relu_()
-        table = (self.token_type.weight[:, None] + self.signal.weight[None] + p2.bias).view(-1, d)
-        extra = F.embedding(batch["map_type"] * SIGNAL_CLASSES + batch["map_signal"], table)
-        m = torch.addmm(extra.view(B * K, d), x.view(B * K, d), p2.weight.T).relu_().view(B, K, d)
-        map_k, map_v = split_kv(self.map_kv(m), self.config.heads)
+        x = F.linear(batch["map_pts"].reshape(B * K, -1), w["point_w"], self.point[0].bias).relu_()
+        extra = F.embedding((batch["map_type"] * SIGNAL_CLASSES + batch["map_signal"]).view(-1), w["map_table"])
+        m = torch.addmm(extra, x, self.point[2].weight.T).relu_().view(B, K, -1)
+        map_k, map_v = split_kv(self.map_kv(m))
         map_keep = keep_mask(batch["map_mask"], q.dtype)
         if isinstance(use_plan, bool):
             use_plan = torch.full((B,), use_plan)
-        plan = _mlp_scaled(self.plan, batch["plan"].reshape(B, -1), 1.0 / POS_SCALE)[:, None]
-        last = hist[:, :, -1]
-        rel = batch["plan"][:, None, 4::5] - last[:, :, None, 0:2]  # (B,N,6,2) bus frame, at PLAN_KNOTS
-        c, s_ = last[:, :, None, 2], last[:, :, None, 3]
+        h = F.linear(batch["plan"].reshape(B, -1), w["plan_w"], self.plan[0].bias).relu_()
+        plan = self.plan[2](h)[:, None]
+        rel = batch["plan"][pack.b, 4::5] - last[:, None, 0:2]  # (P,6,2) bus frame, at PLAN_KNOTS
+        c, s_ = last[:, None, 2], last[:, None, 3]
         rel = torch.stack([c * rel[..., 0] + s_ * rel[..., 1], -s_ * rel[..., 0] + c * rel[..., 1]], -1)
-        q = torch.addcmul(q, _mlp_scaled(self.plan_rel, rel.reshape(B, N, -1), 1.0 / POS_SCALE),
-                          use_plan[:, None, None].to(q.dtype))
-        ctx_keep = keep_mask(torch.cat([valid, use_plan[:, None]], 1), q.dtype)
-        for blk in self.blocks:
-            q = blk(q, map_k, map_v, map_keep, plan, ctx_keep)
-        return q
+        h = F.linear(rel.reshape(len(rel), -1), w["plan_rel_w"], self.plan_rel[0].bias).relu_()
+        q = torch.addcmul(q, self.plan_rel[2](h), use_plan[pack.b, None].to(q.dtype))
+        ctx_keep = keep_mask(torch.cat([valid[:, :pack.width], use_plan[:, None]], 1), q.dtype)
+        for i, blk in enumerate(self.blocks):
+            q = blk(q, pack, map_k, map_v, map_keep, blk.self_attn.kv(plan), ctx_keep, w[f"qkv_w{i}"], w[f"qkv_b{i}"])
+        return q, pack
 
     def _decode(self, batch, use_plan):
-        valid = batch["valid"]
-        B, N = valid.shape
-        M = self.config.modes
-        q = self.encode(batch, use_plan)
-        e = self.mode.weight @ self.hidden.weight.T  # (M,d)
-        h = torch.add(self.hidden(q)[:, None], e[None, :, None, :]).relu_()  # (B,M,N,d) = relu(W (q_n + e_m) + b)
-        # the location head's steps summed over the horizon (a cumsum of a linear map is a linear map), its
-        # bias and the constant-velocity extrapolation added as one (B,1,N,60) term
-        w = self.loc_head.weight.view(HORIZON, 2, -1).cumsum(0).view(HORIZON * 2, -1)
-        b = self.loc_head.bias.view(HORIZON, 2).cumsum(0).view(-1)
-        last = batch["hist"][:, :, None, -1]  # (B,N,1,7)
-        cv = torch.addcmul(last[..., 0:2], self._horizon_t[:, None], last[..., 4:6]).view(B, 1, N, -1) + b
-        loc = torch.matmul(h, w.T).add_(cv).view(B, M, N, HORIZON, 2)
-        wts = valid.to(h.dtype) / valid.sum(1, keepdim=True).clamp(min=1).to(h.dtype)
-        pooled = torch.einsum("bn,bmnd->bmd", wts, h)  # the mean over the scene's present agents
-        return h, loc, self.score(pooled).squeeze(-1) / self.temperature
+        """Per present agent and mode the hidden features ``h (P,M,d)`` and locations ``loc (P,M,60)``; the
+        scene logits ``(B,M)``; the packing."""
+        q, pack = self.encode(batch, use_plan)
+        w = self._folded()
+        h = torch.add(self.hidden(q)[:, None], w["mode_e"][None]).relu_()  # (P,M,d) = relu(W (q_n + e_m) + b)
+        # the summed location head, its bias and the constant-velocity extrapolation as one (P,1,60) term
+        cv = self._cv(pack.take(batch["hist"][:, :, -1])).view(-1, 1, HORIZON * 2) + w["loc_b"]
+        loc = torch.matmul(h, w["loc_w"].T).add_(cv)
+        wts = 1.0 / pack.count.clamp(min=1).to(h.dtype)[pack.b]  # the mean over the scene's present agents
+        pooled = h.new_zeros(pack.B, h.shape[1], h.shape[2]).index_add_(0, pack.b, h * wts[:, None, None])
+        return h, loc, self.score(pooled).squeeze(-1) / self.temperature, pack
+
+    def _cv(self, last: torch.Tensor) -> torch.Tensor:
+        """Constant-velocity positions (...,30,2) from last history steps (...,7)."""
+        return torch.addcmul(last[..., None, 0:2], self._horizon_t[:, None], last[..., None, 4:6])
+
+    def _unpack(self, x: torch.Tensor, pack: Packing, fill: torch.Tensor) -> torch.Tensor:
+        """Present rows (P,M,60) into (B,M,N,30,2) over ``fill (B,M,N,30,2)``."""
+        out = fill.clone(memory_format=torch.contiguous_format)
+        out[pack.b, :, pack.n] = x.view(len(x), x.shape[1], HORIZON, 2)
+        return out
 
     def forward(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool = False):
-        """``loc (B,M,N,30,2)``, ``scale`` (same), ``logits (B,M)``."""
-        h, loc, logits = self._decode(batch, use_plan)
-        B, M, N = h.shape[:3]
-        raw = self.scale_head(h).reshape(B, M, N, HORIZON, 2)
+        """``loc (B,M,N,30,2)``, ``scale`` (same), ``logits (B,M)``. Absent agents are not predicted: their
+        ``loc`` is the constant-velocity extrapolation of their (zeroed) history, their ``scale`` 1."""
+        h, loc, logits, pack = self._decode(batch, use_plan)
+        P, M = h.shape[:2]
+        raw = self.scale_head(h).view(P, M, HORIZON, 2)
         scale = nn.functional.softplus(raw + 1.0) * self._growth[:, None] + MIN_SCALE
-        return loc, scale, logits
+        cv = self._cv(batch["hist"][:, :, -1])[:, None].expand(pack.B, M, pack.N, HORIZON, 2)
+        return (self._unpack(loc, pack, cv), self._unpack(scale.view(P, M, -1), pack, torch.ones_like(cv)),
+                logits)
 
     @torch.no_grad()
     def predict(self, batch: dict[str, torch.Tensor], use_plan: torch.Tensor | bool = False):
         """What the critic needs: ``loc (B,M,N,30,2)`` and the scenario probabilities ``(B,M)``."""
-        _, loc, logits = self._decode(batch, use_plan)
-        return loc, torch.softmax(logits, -1)
+        _, loc, logits, pack = self._decode(batch, use_plan)
+        cv = self._cv(batch["hist"][:, :, -1])[:, None].expand(pack.B, loc.shape[1], pack.N, HORIZON, 2)
+        return self._unpack(loc, pack, cv), torch.softmax(logits, -1)
 
 
 def laplace_log_prob(y: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
