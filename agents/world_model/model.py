@@ -25,7 +25,6 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import asdict, dataclass
 
 import torch
@@ -99,29 +98,23 @@ def split_kv(kv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return kv[..., :d], kv[..., d:]
 
 
-@functools.lru_cache(maxsize=8)
-def _head_mask(heads: int, d: int, dtype: torch.dtype) -> torch.Tensor:
-    """(h,d): 1 on the channels of head h."""
-    return torch.repeat_interleave(torch.eye(heads, dtype=dtype), d // heads, dim=1)
-
-
 def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, keep: torch.Tensor, heads: int) -> torch.Tensor:
-    """Multi-head attention of projected queries (B,Lq,d) over keys and values (B,Lk,d), the same function
-    as ``F.scaled_dot_product_attention`` over split heads. Each head's queries are the full-width query
-    with the other heads' channels zeroed, stacked as (B, h*Lq, d): two batched matmuls of B items cover
-    every head, where split heads make B*h tiny ones and the transposed copies that feed them (3x the
-    time of the whole attention on a CPU thread at these sizes). ``keep (B,1,Lk)``: additive mask."""
+    """Multi-head attention of projected queries (B,Lq,d) over keys and values (B,Lk,d) (heads split as
+    strided views, no copies), ``keep (B,1,Lk)`` the additive mask. Measured against two matmuls and a
+    softmax, with split or head-masked queries: ``F.scaled_dot_product_attention`` is the fastest here."""
     B, Lq, d = q.shape
-    hm = _head_mask(heads, d, q.dtype)
-    qh = (q[:, None] * hm[None, :, None]).view(B, heads * Lq, d)
-    scores = torch.baddbmm(keep, qh, k.transpose(1, 2), alpha=(d // heads) ** -0.5)
-    out = torch.bmm(scores.softmax(-1), v).view(B, heads, Lq, d)
-    return (out * hm[None, :, None]).sum(1)
+    dh = d // heads
+    qh = q.view(B, Lq, heads, dh).transpose(1, 2)
+    kh = k.unflatten(-1, (heads, dh)).transpose(1, 2)
+    vh = v.unflatten(-1, (heads, dh)).transpose(1, 2)
+    out = nn.functional.scaled_dot_product_attention(qh, kh, vh, attn_mask=keep[:, None])
+    return out.transpose(1, 2).reshape(B, Lq, d)
 
 
 def keep_mask(present: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """(B,L) presence -> the (B,1,L) additive attention mask (0 kept, -inf dropped), made once for every
-    block and head; the first key is always kept (never a softmax over nothing)."""
+    block and head; the first key is always kept (never a softmax over nothing). ``dtype`` must be the
+    queries' (torch 2.13's CPU kernel returns wrong values for a float32 mask with float64 queries)."""
     keep = present.clone()
     keep[:, 0] = True
     return torch.where(keep, 0.0, float("-inf")).to(dtype)[:, None, :]
