@@ -4,6 +4,7 @@ checkpoints that resume, and a learned policy as a driver."""
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -125,6 +126,15 @@ def test_train_config_rejects_bad_values():
         TrainConfig(algo="bc")
     with pytest.raises(ValueError, match="unknown task"):
         TrainConfig(task="moon_landing")
+    for bad in (-0.1, 1.0, 1.5, float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="TrainConfig.demo_ratio"):
+            TrainConfig(algo="sac", bc_data=("d",), demo_ratio=bad)
+    with pytest.raises(ValueError, match="TrainConfig.demo_ratio = 0.5 > 0 needs bc_data"):
+        TrainConfig(algo="sac", demo_ratio=0.5)
+    with pytest.raises(ValueError, match="TrainConfig.demo_ratio = 0.5 is for algo"):
+        TrainConfig(algo="bc", bc_data=("d",), demo_ratio=0.5)
+    with pytest.raises(ValueError, match="TrainConfig.demo_ratio = 0.01 of batch_size 32 gives 0 expert"):
+        TrainConfig(algo="sac", bc_data=("d",), demo_ratio=0.01, batch_size=32)
 
 
 def test_ctx_hg_reads_the_bev_in_training(tmp_path):
@@ -136,3 +146,193 @@ def test_ctx_hg_reads_the_bev_in_training(tmp_path):
     assert res["frames"] == 120 and res["updates"] > 0
     payload = torch.load(tmp_path / "run" / "policy.pt", weights_only=True)
     assert payload["network"]["bev"] is True and payload["bev_pool"] == 4
+
+
+# -- expert transitions replayed in every update batch (demo_ratio) --------------------------------------------
+DEMO = {"task": "car_following", "frames": 120, "frames_per_batch": 30, "init_random_frames": 30, "batch_size": 16,
+        "updates_per_frame": 0.2, "eval_every": 10_000, "checkpoint_every": 60, "eval_seeds": (900_000,),
+        "max_episode_steps": 30, "buffer_size": 500, "network": NetworkConfig(hidden=16, actor_feat=8),
+        "demo_ratio": 0.5}
+
+
+@pytest.fixture(scope="module")
+def expert_data(tmp_path_factory):
+    """Two noise-injected expert episodes of 40 steps, recorded with the project's collector."""
+    from agents.data.collect import CollectConfig, collect
+
+    d = tmp_path_factory.mktemp("expert") / "car_following"
+    collect(CollectConfig(task="car_following", episodes=2, seed=5, max_steps=40, action_noise=0.1, noise_hold=5),
+            d, progress=False)
+    return d
+
+
+def _tiny_world_model(path):
+    from agents.world_model.model import JTPWM, ModelConfig
+    from agents.world_model.train import CHECKPOINT_FORMAT
+
+    torch.manual_seed(0)
+    mc = ModelConfig(d_model=16, layers=1, heads=2, modes=3)
+    torch.save({"format": CHECKPOINT_FORMAT, "model_config": mc.to_dict(), "state_dict": JTPWM(mc).state_dict()},
+               path)
+    return str(path)
+
+
+def test_expert_transitions_are_the_collectors_and_the_environments(expert_data):
+    """Keys, shapes and dtypes of a real collector batch; row t + 1 as the next observation; the recorded
+    actions replayed with the episode's seed give the rebuilt rewards, observations and scene inputs."""
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import ExplorationType, step_mdp
+
+    from agents.data.store import load_dataset
+    from agents.rl.envs import action_spec, make_env
+    from agents.rl.episode import EpisodeConfig
+    from agents.rl.expert_replay import transition_keys
+    from agents.rl.world_inputs import INPUT_KEYS
+    from agents.scripts.utils import env_kwargs, expert_replay, make_networks, make_train_env
+
+    ds = load_dataset([str(expert_data)])
+    tr = ds.transitions
+    cfg = TrainConfig(algo="unicve", bc_data=(str(expert_data),), **DEMO)
+    obs = cfg.network.in_keys()
+    ex = expert_replay(cfg, ds)
+    assert sorted(map(str, ex.keys(True, True))) == sorted(map(str, transition_keys(obs, world_model=True)))
+    sac = expert_replay(replace(cfg, algo="sac"), ds)
+    assert sorted(map(str, sac.keys(True, True))) == sorted(map(str, transition_keys(obs)))
+    # both episodes end truncated by the recording's step cap: their last rows have no next observation
+    assert tr["truncated"].sum() == 2 and len(ex) == len(tr) - 2 == 78
+    actor, _ = make_networks(cfg, action_spec())
+    env = make_train_env(cfg, "car_following", 0)
+    collector = Collector(env, policy=actor, frames_per_batch=8, total_frames=8, init_random_frames=8,
+                          exploration_type=ExplorationType.RANDOM)
+    batch = next(iter(collector)).reshape(-1)
+    collector.shutdown()
+    env.close()
+    for k in transition_keys(obs, world_model=True):
+        assert (batch[k].shape[1:], batch[k].dtype) == (ex[k].shape[1:], ex[k].dtype), k
+    # the recorded reward, and under an ablation the environment's sum of the other terms
+    rows = torch.cat([torch.arange(39), torch.arange(40, 79)])
+    assert torch.equal(ex["next", "reward"].squeeze(-1), tr["reward", "reward"][rows])
+    abl = expert_replay(replace(cfg, reward_without=("r_l", "r_h")), ds)
+    want = (tr["reward", "r_b"][rows].double() + tr["reward", "r_t"][rows].double()).float()
+    assert torch.equal(abl["next", "reward"].squeeze(-1), want)
+    assert torch.equal(ex["next", "ego_state"][:38], tr["observation", "ego_state"][1:39])
+    # episode 1 replayed through the training environment with its seed and the recorded actions
+    env = make_env(**{**env_kwargs(cfg, "car_following"), "episode": EpisodeConfig(max_steps=None)})
+    env.set_seed(int(tr["episode_seed"][40]))
+    td = env.reset()
+    err = {}
+    for i in range(39, 78):
+        for k in [*obs, *(("wm", k) for k in INPUT_KEYS)]:
+            err[k] = max(err.get(k, 0.0), float((td[k].float() - ex[k][i].float()).abs().max()))
+        td["action"] = ex["action"][i]
+        td = env.step(td)
+        for k in ("reward", *obs):
+            err["next", k] = max(err.get(("next", k), 0.0), float((td["next", k] - ex["next", k][i]).abs().max()))
+        assert not td["next", "done"] and not ex["next", "done"][i]
+        td = step_mdp(td)
+    env.close()
+    # not bit-equal: the dataset stores float32 actions, the recording stepped with float64 ones
+    assert max(err.values()) < 1e-4, err
+
+
+def test_expert_transitions_end_episodes_as_the_training_environment_does(expert_data):
+    """A terminated last row keeps its own observation as the next one; a collision (a training episode's
+    end, not a recording's) terminates its step and drops the rest of the episode."""
+    from agents.data.store import Dataset, load_dataset
+    from agents.rl.expert_replay import expert_transitions
+
+    ds = load_dataset([str(expert_data)])
+    tr = ds.transitions.clone()
+    tr["terminated"][39], tr["truncated"][39] = True, False  # episode 0 completed at its last row
+    tr["reward", "r_b"][60] = -150.0  # episode 1 collided at step 20
+    keys = ["ego_state", "route_ahead", "stop_line_ahead", "actors"]
+    ex = expert_transitions(Dataset(tr, ds.map, ds.manifests), keys)
+    assert len(ex) == 40 + 21
+    assert ex["next", "terminated"].squeeze(-1).nonzero().flatten().tolist() == [39, 60]
+    assert torch.equal(ex["next", "ego_state"][39], tr["observation", "ego_state"][39])
+    assert torch.equal(ex["next", "ego_state"][60], tr["observation", "ego_state"][61])
+    assert not ex["next", "truncated"].any() and torch.equal(ex["next", "done"], ex["next", "terminated"])
+    with pytest.raises(ValueError, match=r"lack the observations \['bev'\]"):
+        expert_transitions(ds, [*keys, "bev"])
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL right after a checkpoint was written."""
+
+
+def test_sac_with_expert_replay_trains_and_resumes_as_if_never_stopped(tmp_path, expert_data, monkeypatch):
+    import shutil
+
+    from agents.data.store import load_dataset, write_dataset
+    from agents.scripts.train import Trainer, load_checkpoint, train
+
+    data = tmp_path / "data"
+    shutil.copytree(expert_data, data)
+    # two stages: the resumed run starts a new collector at the checkpoint, where the uninterrupted one does too
+    cfg = TrainConfig(algo="sac", seed=4, bc_data=(str(data),), **{**DEMO, "frames": 60, "checkpoint_every": 30,
+                                                                     "curriculum": ("car_following",) * 2})
+    res = train(cfg, tmp_path / "full", progress=False)
+    assert res["frames"] == 60 and res["updates"] == 12  # from the first batch on: 8 of its 16 its own frames
+    loss = [float(line.split(",")[1]) for f in (tmp_path / "full" / "log").rglob("loss_*.csv")
+            for line in f.read_text().splitlines()]
+    assert len(loss) >= 6 and np.all(np.isfinite(loss))
+    real_save = Trainer.save
+
+    def save_and_die(self):
+        real_save(self)
+        raise _Killed
+
+    monkeypatch.setattr(Trainer, "save", save_and_die)
+    with pytest.raises(_Killed):
+        train(cfg, tmp_path / "killed", progress=False)
+    monkeypatch.undo()
+    assert load_checkpoint(tmp_path / "killed" / "checkpoint.pt")["frames"] == 30
+    train(cfg, tmp_path / "killed", resume=True, progress=False)
+    full, resumed = (load_checkpoint(tmp_path / d / "checkpoint.pt") for d in ("full", "killed"))
+    assert (resumed["frames"], resumed["updates"]) == (full["frames"], full["updates"]) == (60, 12)
+    for k, v in full["loss"].items():
+        assert torch.equal(v, resumed["loss"][k]), k
+    for k, v in full["generators"].items():
+        assert torch.equal(v, resumed["generators"][k]), k
+    # other data under the same path: the resume refuses it, naming the datasets
+    ds = load_dataset([str(data)])
+    write_dataset(data, ds.transitions[:40].clone(), ds.map, {**ds.manifests[0], "transitions": 40}, overwrite=True)
+    with pytest.raises(ValueError, match=re.escape(f"the expert datasets {[str(data)]} changed")):
+        train(cfg, tmp_path / "killed", resume=True, progress=False)
+
+
+def test_unicve_with_expert_replay_trains(tmp_path, expert_data):
+    from agents.scripts.train import train
+
+    cfg = TrainConfig(algo="unicve", seed=6, bc_data=(str(expert_data),), world_model=_tiny_world_model(
+        tmp_path / "wm.pt"), **{**DEMO, "frames": 60, "checkpoint_every": 60})
+    res = train(cfg, tmp_path / "run", progress=False)
+    assert res["frames"] == 60 and res["updates"] == 12
+    logged = {f.stem: [float(line.split(",")[1]) for line in f.read_text().splitlines()]
+              for f in (tmp_path / "run" / "log").rglob("*.csv") if f.stem in ("loss_qvalue", "loss_actor", "q_w_mean")}
+    assert sorted(logged) == ["loss_actor", "loss_qvalue", "q_w_mean"]
+    assert all(v and np.all(np.isfinite(v)) for v in logged.values())
+
+
+def test_demo_ratio_on_the_command_line():
+    from agents.scripts.train import build_parser, config_from_args
+
+    a = build_parser().parse_args(["--algo", "sac", "--out", "x", "--bc-data", "d", "--demo-ratio", "0.25"])
+    assert config_from_args(a).demo_ratio == 0.25
+
+
+def test_learning_experiments_name_the_demo_ratio_and_refuse_other_settings_results(tmp_path):
+    from agents.scripts.learning_experiments import markdown, run_one
+
+    cfg = TrainConfig(algo="sac", bc_data=("d",), demo_ratio=0.5)
+    run = tmp_path / "sac_seed0"
+    run.mkdir()
+    replace(cfg, demo_ratio=0.0).save(run / "config.json")
+    (run / "result.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"holds a finished run with other settings \(demo_ratio\)"):
+        run_one(cfg, run)
+    cfg.save(run / "config.json")
+    assert run_one(cfg, run) == {}
+    out = {"task": "car_following", "expert_frames": 10, "warm_start_frames": 5, "own_frames": 5,
+           "test_seeds": [1, 2], "summary": [], "demo_ratio": 0.5}
+    assert "Expert replay: 0.5 of every SAC and UniCVE update batch" in markdown(out)

@@ -29,7 +29,11 @@ class TrainConfig:
     (``task`` alone when empty). ``algo``: ``unicve`` (SAC with the world-model critic target and
     CTX-HG), ``sac`` (the same networks, ``blend = 0``), ``bc`` (behaviour cloning on ``bc_data``).
     ``workers``: environments of the ``local`` backend's ``ParallelEnv``, or the ``ray`` backend's remote
-    collectors (one environment each; ``frames_per_batch`` is split evenly between them)."""
+    collectors (one environment each; ``frames_per_batch`` is split evenly between them).
+    ``demo_ratio``: the share of every SAC/UniCVE update batch drawn from the expert transitions of
+    ``bc_data`` (:mod:`agents.rl.expert_replay`; ``round(batch_size x demo_ratio)`` of them, the rest from
+    the agent's own replay), so the critics learn the values of good states the agent has not reached
+    yet (SACfD, RLPD); 0 replays the agent's frames alone."""
 
     algo: str = "unicve"
     task: str = "car_following"
@@ -62,6 +66,7 @@ class TrainConfig:
     # after a BC warm start, the actor's loss is TD3+BC's: bc_lambda x SAC loss / |Q| + MSE to the expert's
     # actions on a batch of the warm-start data (0: plain SAC actor loss)
     bc_lambda: float = 2.5
+    demo_ratio: float = 0.0  # share of each update batch replayed from bc_data's expert transitions
     # bookkeeping
     eval_every: int = 5_000
     eval_seeds: tuple[int, ...] = VALIDATION_SEEDS
@@ -99,6 +104,18 @@ class TrainConfig:
             raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
         if self.bc_steps and not self.bc_data:
             raise ValueError("TrainConfig.bc_steps > 0 needs bc_data")
+        r = self.demo_ratio
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (0.0 <= r < 1.0):
+            raise ValueError(f"TrainConfig.demo_ratio must be a number in [0, 1), got {r!r}")
+        if r > 0:
+            if not self.bc_data:
+                raise ValueError(f"TrainConfig.demo_ratio = {r!r} > 0 needs bc_data (the expert datasets replayed)")
+            if self.algo == "bc":
+                raise ValueError(f"TrainConfig.demo_ratio = {r!r} is for algo 'sac' or 'unicve', not 'bc'")
+            n = self.demo_batch
+            if not 1 <= n < self.batch_size:
+                raise ValueError(f"TrainConfig.demo_ratio = {r!r} of batch_size {self.batch_size} gives {n} expert "
+                                 f"transitions: both shares of a batch need at least one")
         if self.intention_obs not in (None, "ground_truth", "recognised"):
             raise ValueError(f"TrainConfig.intention_obs must be None, 'ground_truth' or 'recognised', "
                              f"got {self.intention_obs!r}")
@@ -118,6 +135,11 @@ class TrainConfig:
     @property
     def tasks(self) -> tuple[str, ...]:
         return self.curriculum or (self.task,)
+
+    @property
+    def demo_batch(self) -> int:
+        """Expert transitions in each update batch (``demo_ratio > 0``); the agent's replay gives the rest."""
+        return round(self.batch_size * self.demo_ratio)
 
     @property
     def effective_blend(self) -> float:

@@ -8,10 +8,13 @@ writes the tables and learning curves::
 
 Frames: every algorithm is charged ``expert_frames`` environment frames in all. BC clones the whole expert
 set; SAC and UniCVE clone its first half (``--warm-fraction``) as a warm start, then collect the other
-half themselves. A clone keeps only the episodes the expert completed (noise-injected episodes that
-ended blocked are mostly standing still); the frames of the dropped episodes are still charged. Seeds: the expert data uses seeds from 2000, training environments seed x 10000 on,
-validation (curves) VALIDATION_SEEDS, the final table TEST_SEED_BASE on: no evaluation episode was
-trained on, and nothing was tuned on the test seeds. Runs that finished are kept (re-running resumes).
+half themselves; with ``--demo-ratio X`` that share of every SAC and UniCVE update batch replays the
+warm-start expert transitions (``TrainConfig.demo_ratio``). A clone keeps only the episodes the expert
+completed (noise-injected episodes that ended blocked are mostly standing still); the frames of the
+dropped episodes are still charged. Seeds: the expert data uses seeds from 2000, training environments
+seed x 10000 on, validation (curves) VALIDATION_SEEDS, the final table TEST_SEED_BASE on: no evaluation
+episode was trained on, and nothing was tuned on the test seeds. Runs that finished are kept (re-running
+resumes); a finished run with other settings in the same ``--out`` is refused, not reported as this one.
 """
 
 from __future__ import annotations
@@ -81,9 +84,16 @@ def expert_subset(task: str, out: Path, source: list[str], fraction: float) -> t
 
 
 def run_one(cfg: TrainConfig, out: Path) -> dict[str, Any]:
-    from agents.scripts.train import train
+    """The run's result: read back when ``out`` holds a finished run of this configuration, refused when it
+    holds another (a table would name settings that did not make it), else trained or resumed."""
+    from agents.scripts.train import same_run, train
 
     if (out / "result.json").exists():
+        saved = TrainConfig.load(out / "config.json")
+        if not same_run(saved, cfg):
+            changed = sorted(k for k, v in cfg.to_dict().items() if saved.to_dict().get(k) != v)
+            raise ValueError(f"{out} holds a finished run with other settings ({', '.join(changed)}): "
+                             f"choose another --out")
         return json.loads((out / "result.json").read_text())
     return train(cfg, out, resume=(out / "checkpoint.pt").exists(), progress=False)
 
@@ -155,6 +165,8 @@ def main(argv=None) -> int:
     p.add_argument("--blend", type=float, default=TrainConfig().blend, help="UniCVE's weight of Q_w")
     p.add_argument("--bc-lambda", type=float, default=TrainConfig().bc_lambda,
                    help="TD3+BC weight of the SAC actor loss after the warm start (SAC and UniCVE alike)")
+    p.add_argument("--demo-ratio", type=float, default=TrainConfig().demo_ratio,
+                   help="share of every SAC and UniCVE update batch replayed from the warm-start expert transitions")
     p.add_argument("--critic-warmup", type=int, default=TrainConfig().critic_warmup_updates,
                    help="updates of the critics alone after the warm start")
     p.add_argument("--max-episode-steps", type=int, default=TrainConfig().max_episode_steps,
@@ -181,7 +193,8 @@ def main(argv=None) -> int:
             else:
                 cfg = replace(base, algo=algo, frames=own, bc_data=(warm,), bc_steps=a.bc_steps // 2, seed=seed,
                               init_random_frames=0, world_model=a.world_model if algo == "unicve" else None,
-                              blend=a.blend, bc_lambda=a.bc_lambda, critic_warmup_updates=a.critic_warmup)
+                              blend=a.blend, bc_lambda=a.bc_lambda, critic_warmup_updates=a.critic_warmup,
+                              demo_ratio=a.demo_ratio)
             jobs[(algo, seed)] = (cfg, a.out / "runs" / f"{algo}_seed{seed}")
     with worker_pool(a.workers) as pool:
         futures = {k: pool.submit(run_one, cfg, path) for k, (cfg, path) in jobs.items()}
@@ -214,6 +227,7 @@ def main(argv=None) -> int:
         summary.append(row)
     out = {"task": a.task, "expert_frames": total, "expert_frames_cloned": clone_kept,
            "warm_start_frames": warm_frames, "warm_start_frames_cloned": warm_kept, "own_frames": own,
+           "demo_ratio": a.demo_ratio,
            "test_seeds": test_seeds, "summary": summary, "evaluations": evals,
            "curves": {f"{k[0]}_seed{k[1]}": r["history"] for k, r in results.items()},
            "wall_s": time.perf_counter() - t0}
@@ -232,10 +246,17 @@ def markdown(out: dict[str, Any]) -> str:
     if "expert_frames_cloned" in out:
         kept = (f" Clones keep the episodes the expert completed: BC {out['expert_frames_cloned']} frames, the "
                 f"warm start {out['warm_start_frames_cloned']}; the dropped episodes' frames are charged all the same.")
+    replay = ""
+    if out.get("demo_ratio"):
+        replay = (f" Expert replay: {out['demo_ratio']:g} of every SAC and UniCVE update batch is warm-start expert "
+                  f"transitions (demo_ratio).")
+    elif "demo_ratio" in out:
+        replay = " Expert replay: none (demo_ratio 0)."
     lines = [f"Task `{out['task']}`; every algorithm {out['expert_frames']} environment frames (SAC and UniCVE: "
              f"{out['warm_start_frames']} expert frames recorded for the warm start + {out['own_frames']} of their "
              f"own; BC: all {out['expert_frames']} expert frames).{kept} Test: {len(out['test_seeds'])} held-out seeds "
-             f"({out['test_seeds'][0]}..{out['test_seeds'][-1]}), mean over training seeds (std over seeds).", "",
+             f"({out['test_seeds'][0]}..{out['test_seeds'][-1]}), mean over training seeds (std over seeds)."
+             f"{replay}", "",
              "| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in out["summary"]:

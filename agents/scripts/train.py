@@ -11,6 +11,9 @@ checkpoint with the buffer it names. Validation episodes (seeds ``VALIDATION_SEE
 trained on) are driven deterministically every ``eval_every`` frames. ``--backend ray --workers N
 [--address ADDR]`` collects through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`);
 the learner, logs and checkpoints stay in this process and are the same as the local backend's.
+``--demo-ratio X --bc-data DIR ...`` fills that share of every update batch with the recorded expert
+transitions (:mod:`agents.rl.expert_replay`; a second replay buffer, rebuilt from the datasets on
+``--resume``, which refuses datasets that changed since the checkpoint).
 """
 
 from __future__ import annotations
@@ -26,9 +29,10 @@ from typing import Any
 import torch
 
 from agents.scripts.config import ALGOS, BACKENDS, TrainConfig
-from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, load_checkpoint,
-                                  init_lazy_modules, make_loss, make_networks, make_optimisers, make_train_env,
-                                  policy_payload, rng_state, save_checkpoint, set_rng_state, train_seed)
+from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, expert_replay,
+                                  init_lazy_modules, load_checkpoint, make_loss, make_networks, make_optimisers,
+                                  make_train_env, policy_payload, rng_state, save_checkpoint, set_rng_state,
+                                  train_seed)
 
 CHECKPOINT_KIND = "unicve-sim checkpoint"
 #: saved replay buffers: ``buffer_saved_<frames>_<updates>/``, holding torchrl's dump and BUFFER_TAG
@@ -97,7 +101,14 @@ class Trainer:
         shutil.rmtree(self.buffer_dir, ignore_errors=True)  # scratch space; the saved copies are BUFFER_PREFIX*
         self.saved_buffer: str | None = None  # the buffer directory the checkpoint on disk names
         self.rb = ReplayBuffer(storage=LazyMemmapStorage(cfg.buffer_size, scratch_dir=self.buffer_dir / "scratch"),
-                               sampler=RandomSampler(), batch_size=cfg.batch_size)
+                               sampler=RandomSampler(), batch_size=cfg.batch_size - cfg.demo_batch)
+        # the samplers of the expert data (the BC phase, TD3+BC's expert batches, the replayed expert share):
+        # each its own seeded stream, saved with the checkpoint so a resumed run draws what it would have
+        self.generators = {name: torch.Generator().manual_seed(cfg.seed + i)
+                           for i, name in enumerate(("bc", "bc_actor", "expert"))}
+        self.expert_rb: ReplayBuffer | None = None  # the expert transitions replayed (demo_ratio > 0)
+        self.expert_data: dict[str, Any] | None = None  # what identifies bc_data (agents.rl.expert_replay)
+        self._checkpoint_expert_data: dict[str, Any] | None = None  # the same, as the restored checkpoint saw it
         self.frames = 0
         self.updates = 0
         self.bc_done = 0
@@ -117,6 +128,7 @@ class Trainer:
                 "updates": self.updates, "bc_done": self.bc_done, "stage": self.stage,
                 "loss": self.loss.state_dict(), "opt": {k: o.state_dict() for k, o in self.opt.items()},
                 "bc_opt": self.bc_opt.state_dict(), "rng": rng_state(), "worker_frames": list(self.worker_frames),
+                "generators": {k: g.get_state() for k, g in self.generators.items()}, "expert_data": self.expert_data,
                 "history": json.dumps(self.history),
                 "policy": policy_payload(self.cfg, self.actor, self.frames, self.history[-1] if self.history else {})}
 
@@ -177,6 +189,9 @@ class Trainer:
         self.history = json.loads(ck["history"])
         self.worker_frames = [int(n) for n in ck.get("worker_frames", [0] * self.cfg.workers)]
         set_rng_state(ck["rng"])
+        for k, state in ck.get("generators", {}).items():  # earlier versions: the streams start over, as they did
+            self.generators[k].set_state(state)
+        self._checkpoint_expert_data = ck.get("expert_data")
         if "buffer" in ck:
             self._restore_buffer(path, ck["buffer"])
             self._remove_stale_buffers(keep=self.saved_buffer)  # saves killed before their checkpoint
@@ -243,8 +258,33 @@ class Trainer:
 
     # -- phases -------------------------------------------------------------------------------------------
     def load_expert_data(self) -> None:
-        self._bc = bc_dataset(self.cfg.bc_data, self.cfg.network.in_keys())
-        self._bc_gen = torch.Generator().manual_seed(self.cfg.seed + 1)
+        """``bc_data`` for behaviour cloning and TD3+BC, and with ``demo_ratio > 0`` as replayed transitions;
+        a resumed run refuses datasets other than those its checkpoint was trained on."""
+        from torchrl.data import LazyTensorStorage, ReplayBuffer
+        from torchrl.data.replay_buffers.samplers import RandomSampler
+
+        from agents.data.store import load_dataset
+        from agents.rl.expert_replay import dataset_fingerprint
+
+        cfg = self.cfg
+        ds = load_dataset(list(cfg.bc_data))
+        self.expert_data = dataset_fingerprint(cfg.bc_data, ds)
+        saved = self._checkpoint_expert_data
+        if saved is not None and saved != self.expert_data:
+            raise ValueError(f"--resume: the expert datasets {list(cfg.bc_data)} changed since {self.out / CHECKPOINT} "
+                             f"was written ({saved['transitions']} transitions, manifests sha256 "
+                             f"{saved['manifest_sha256'][:12]} then; {self.expert_data['transitions']}, "
+                             f"{self.expert_data['manifest_sha256'][:12]} now): start a new run in another --out")
+        self._bc = bc_dataset(cfg.bc_data, cfg.network.in_keys(), ds)
+        if cfg.demo_ratio > 0:
+            data = expert_replay(cfg, ds)
+            if len(data) < cfg.demo_batch:
+                raise ValueError(f"the expert datasets {list(cfg.bc_data)} give {len(data)} transitions, fewer than "
+                                 f"the {cfg.demo_batch} of a batch demo_ratio = {cfg.demo_ratio} asks for")
+            self.expert_rb = ReplayBuffer(storage=LazyTensorStorage(len(data)), sampler=RandomSampler(),
+                                          batch_size=cfg.demo_batch, generator=self.generators["expert"])
+            self.expert_rb.extend(data)
+            self._replay_keys = list(data.keys(include_nested=True, leaves_only=True))
 
     def behaviour_cloning(self) -> None:
         cfg = self.cfg
@@ -252,7 +292,7 @@ class Trainer:
         if self.bc_done >= steps:
             return
         data = self._bc
-        gen = torch.Generator().manual_seed(cfg.seed)
+        gen = self.generators["bc"]
         from tqdm import tqdm
 
         bar = tqdm(total=steps, initial=self.bc_done, desc="behaviour cloning", disable=not self.progress, unit="step")
@@ -322,7 +362,7 @@ class Trainer:
                     self.frames += n
                     bar.update(n)
                     metrics: dict[str, float] = {}
-                    if len(self.rb) >= min(cfg.init_random_frames, cfg.batch_size) or cfg.bc_steps:
+                    if self._can_update():
                         debt += n * cfg.updates_per_frame
                         while debt >= 1.0:
                             metrics = self._update()
@@ -368,8 +408,24 @@ class Trainer:
                        weight_sync_s_max=max(sync) if sync else None)
         return out
 
+    def _can_update(self) -> bool:
+        """Whether the buffers can fill a batch: with expert replay, the agent's buffer its own share (the
+        expert buffer holds at least its share, :meth:`load_expert_data`)."""
+        cfg = self.cfg
+        if self.expert_rb is not None:
+            return len(self.rb) >= cfg.batch_size - cfg.demo_batch
+        return len(self.rb) >= min(cfg.init_random_frames, cfg.batch_size) or cfg.bc_steps > 0
+
+    def _sample(self):
+        """One update batch: the agent's replay alone, or ``demo_batch`` expert transitions followed by the
+        agent's share, both cut to the entries the loss reads (:func:`agents.rl.expert_replay.transition_keys`)."""
+        if self.expert_rb is None:
+            return self.rb.sample()
+        own = self.rb.sample().select(*self._replay_keys)  # the agent's buffer samples its share
+        return torch.cat([self.expert_rb.sample(), own], 0)
+
     def _update(self) -> dict[str, float]:
-        batch = self.rb.sample()
+        batch = self._sample()
         out = self.loss(batch)
         # SACLoss detaches the critic in the actor's loss and the actor in the critic's: one backward
         # a cloned actor waits for the critics to learn its values before they move it
@@ -378,7 +434,7 @@ class Trainer:
         actor_loss = out["loss_actor"]
         bc_mse = None
         if cfg.bc_steps > 0 and cfg.bc_lambda > 0:  # TD3+BC: stay near the expert where the critic is unsure
-            idx = torch.randint(len(self._bc), (cfg.batch_size,), generator=self._bc_gen)
+            idx = torch.randint(len(self._bc), (cfg.batch_size,), generator=self.generators["bc_actor"])
             bc_mse = bc_loss(self.actor, self._bc[idx])
             actor_loss = cfg.bc_lambda * actor_loss / actor_loss.detach().abs().clamp(min=1.0) + bc_mse
         total = out["loss_qvalue"] if warm else out["loss_qvalue"] + actor_loss + out["loss_alpha"]
@@ -488,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bc-steps", type=int, default=d.bc_steps, help="behaviour-cloning warm-start steps")
     p.add_argument("--bc-lambda", type=float, default=d.bc_lambda,
                    help="after a warm start: TD3+BC weight of the SAC actor loss against the expert MSE")
+    p.add_argument("--demo-ratio", type=float, default=d.demo_ratio,
+                   help="share of every update batch replayed from the --bc-data expert transitions (sac, unicve)")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="replay sample size")
     p.add_argument("--updates-per-frame", type=float, default=d.updates_per_frame, help="update-to-data ratio")
     p.add_argument("--frames-per-batch", type=int, default=d.frames_per_batch, help="collector batch")
@@ -510,6 +568,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
                        world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
+                       demo_ratio=a.demo_ratio,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
                        frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,
                        gamma=a.gamma, eval_every=a.eval_every, checkpoint_every=a.checkpoint_every,

@@ -91,11 +91,13 @@ def make_optimisers(cfg: TrainConfig, loss) -> dict[str, torch.optim.Optimizer]:
             "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.lr)}
 
 
-def bc_dataset(paths: tuple[str, ...], keys: list[str]) -> TensorDict:
-    """Observations and the expert's clean actions of recorded datasets (``unicve-sim data collect``)."""
-    from agents.data.store import load_dataset
+def bc_dataset(paths: tuple[str, ...], keys: list[str], ds=None) -> TensorDict:
+    """Observations and the expert's clean actions of recorded datasets (``unicve-sim data collect``);
+    ``ds``: those datasets already loaded (:func:`agents.data.store.load_dataset`)."""
+    if ds is None:
+        from agents.data.store import load_dataset
 
-    ds = load_dataset(list(paths))
+        ds = load_dataset(list(paths))
     tr = ds.transitions
     missing = [k for k in keys if ("observation", k) not in tr.keys(include_nested=True)]
     if missing:
@@ -103,6 +105,16 @@ def bc_dataset(paths: tuple[str, ...], keys: list[str]) -> TensorDict:
     out = TensorDict({k: tr["observation", k].float() for k in keys}, batch_size=tr.batch_size)
     out["expert_action"] = tr["expert_action"].float()
     return out
+
+
+def expert_replay(cfg: TrainConfig, ds) -> TensorDict:
+    """The transitions of the loaded expert datasets ``ds`` with the keys, dtypes, reward and episode
+    ends this run's training environment gives (:mod:`agents.rl.expert_replay`)."""
+    from agents.rl.expert_replay import expert_transitions
+
+    kw = env_kwargs(cfg, cfg.tasks[0])
+    return expert_transitions(ds, cfg.network.in_keys(), reward_without=cfg.reward_without, bev_pool=kw["bev_pool"],
+                              world_model=kw["with_scene"], end_on_collision=kw["episode"].end_on_collision)
 
 
 def bc_loss(actor, batch: TensorDict) -> torch.Tensor:
@@ -174,6 +186,6 @@ def load_policy(path: str | Path):
     return actor, payload
 
 
-__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "init_lazy_modules",
-           "load_checkpoint", "load_policy", "make_loss", "make_networks", "make_optimisers", "make_train_env",
-           "policy_payload", "rng_state", "save_checkpoint", "set_rng_state", "train_seed"]
+__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "expert_replay",
+           "init_lazy_modules", "load_checkpoint", "load_policy", "make_loss", "make_networks", "make_optimisers",
+           "make_train_env", "policy_payload", "rng_state", "save_checkpoint", "set_rng_state", "train_seed"]
