@@ -135,6 +135,17 @@ def test_train_config_rejects_bad_values():
         TrainConfig(algo="bc", bc_data=("d",), demo_ratio=0.5)
     with pytest.raises(ValueError, match="TrainConfig.demo_ratio = 0.01 of batch_size 32 gives 0 expert"):
         TrainConfig(algo="sac", bc_data=("d",), demo_ratio=0.01, batch_size=32)
+    for bad in (float("nan"), float("inf"), "low", True):
+        with pytest.raises(ValueError, match="TrainConfig.target_entropy"):
+            TrainConfig(algo="sac", target_entropy=bad)
+
+
+def test_target_entropy_reaches_the_sac_loss(tmp_path):
+    from agents.scripts.train import Trainer
+
+    default = Trainer(TrainConfig(algo="sac"), tmp_path / "a", progress=False)
+    low = Trainer(TrainConfig(algo="sac", target_entropy=-9.0), tmp_path / "b", progress=False)
+    assert float(default.loss.target_entropy) == -3.0 and float(low.loss.target_entropy) == -9.0
 
 
 def test_ctx_hg_reads_the_bev_in_training(tmp_path):

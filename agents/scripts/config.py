@@ -33,7 +33,10 @@ class TrainConfig:
     ``demo_ratio``: the share of every SAC/UniCVE update batch drawn from the expert transitions of
     ``bc_data`` (:mod:`agents.rl.expert_replay`; ``round(batch_size x demo_ratio)`` of them, the rest from
     the agent's own replay), so the critics learn the values of good states the agent has not reached
-    yet (SACfD, RLPD); 0 replays the agent's frames alone."""
+    yet (SACfD, RLPD); 0 replays the agent's frames alone. ``target_entropy``: SAC's entropy target
+    (None: torchrl's -dim(A) = -3). A behaviour-cloned actor starts far below it (about -9 nats on
+    bus_route): the temperature then rises to widen the policy, and on the box [0, 1] x [0, 1] x [-1, 1]
+    a wider TanhNormal is pulled toward the box's centre, half throttle and half brake."""
 
     algo: str = "unicve"
     task: str = "car_following"
@@ -50,6 +53,7 @@ class TrainConfig:
     gamma: float = 0.99
     tau: float = 0.005
     alpha_init: float = 0.2
+    target_entropy: float | None = None  # None: -dim(A)
     buffer_size: int = 100_000
     network: NetworkConfig = field(default_factory=NetworkConfig)
     bev_pool: int = 4
@@ -104,6 +108,9 @@ class TrainConfig:
             raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
         if self.bc_steps and not self.bc_data:
             raise ValueError("TrainConfig.bc_steps > 0 needs bc_data")
+        te = self.target_entropy
+        if te is not None and (isinstance(te, bool) or not isinstance(te, (int, float)) or not math.isfinite(te)):
+            raise ValueError(f"TrainConfig.target_entropy must be None or a finite number, got {te!r}")
         r = self.demo_ratio
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not (0.0 <= r < 1.0):
             raise ValueError(f"TrainConfig.demo_ratio must be a number in [0, 1), got {r!r}")

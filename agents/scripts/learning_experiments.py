@@ -167,6 +167,8 @@ def main(argv=None) -> int:
                    help="TD3+BC weight of the SAC actor loss after the warm start (SAC and UniCVE alike)")
     p.add_argument("--demo-ratio", type=float, default=TrainConfig().demo_ratio,
                    help="share of every SAC and UniCVE update batch replayed from the warm-start expert transitions")
+    p.add_argument("--target-entropy", type=float, default=TrainConfig().target_entropy,
+                   help="SAC's entropy target for SAC and UniCVE (default: -dim(A))")
     p.add_argument("--critic-warmup", type=int, default=TrainConfig().critic_warmup_updates,
                    help="updates of the critics alone after the warm start")
     p.add_argument("--max-episode-steps", type=int, default=TrainConfig().max_episode_steps,
@@ -194,7 +196,7 @@ def main(argv=None) -> int:
                 cfg = replace(base, algo=algo, frames=own, bc_data=(warm,), bc_steps=a.bc_steps // 2, seed=seed,
                               init_random_frames=0, world_model=a.world_model if algo == "unicve" else None,
                               blend=a.blend, bc_lambda=a.bc_lambda, critic_warmup_updates=a.critic_warmup,
-                              demo_ratio=a.demo_ratio)
+                              demo_ratio=a.demo_ratio, target_entropy=a.target_entropy)
             jobs[(algo, seed)] = (cfg, a.out / "runs" / f"{algo}_seed{seed}")
     with worker_pool(a.workers) as pool:
         futures = {k: pool.submit(run_one, cfg, path) for k, (cfg, path) in jobs.items()}
@@ -227,7 +229,7 @@ def main(argv=None) -> int:
         summary.append(row)
     out = {"task": a.task, "expert_frames": total, "expert_frames_cloned": clone_kept,
            "warm_start_frames": warm_frames, "warm_start_frames_cloned": warm_kept, "own_frames": own,
-           "demo_ratio": a.demo_ratio,
+           "demo_ratio": a.demo_ratio, "target_entropy": a.target_entropy,
            "test_seeds": test_seeds, "summary": summary, "evaluations": evals,
            "curves": {f"{k[0]}_seed{k[1]}": r["history"] for k, r in results.items()},
            "wall_s": time.perf_counter() - t0}
@@ -252,6 +254,8 @@ def markdown(out: dict[str, Any]) -> str:
                   f"transitions (demo_ratio).")
     elif "demo_ratio" in out:
         replay = " Expert replay: none (demo_ratio 0)."
+    if out.get("target_entropy") is not None:
+        replay += f" SAC entropy target {out['target_entropy']:g} (default -3)."
     lines = [f"Task `{out['task']}`; every algorithm {out['expert_frames']} environment frames (SAC and UniCVE: "
              f"{out['warm_start_frames']} expert frames recorded for the warm start + {out['own_frames']} of their "
              f"own; BC: all {out['expert_frames']} expert frames).{kept} Test: {len(out['test_seeds'])} held-out seeds "

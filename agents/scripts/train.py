@@ -546,6 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after a warm start: TD3+BC weight of the SAC actor loss against the expert MSE")
     p.add_argument("--demo-ratio", type=float, default=d.demo_ratio,
                    help="share of every update batch replayed from the --bc-data expert transitions (sac, unicve)")
+    p.add_argument("--target-entropy", type=float, default=d.target_entropy,
+                   help="SAC's entropy target (default: -dim(A) = -3; a cloned actor starts near -9)")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="replay sample size")
     p.add_argument("--updates-per-frame", type=float, default=d.updates_per_frame, help="update-to-data ratio")
     p.add_argument("--frames-per-batch", type=int, default=d.frames_per_batch, help="collector batch")
@@ -568,7 +570,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
                        world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
-                       demo_ratio=a.demo_ratio,
+                       demo_ratio=a.demo_ratio, target_entropy=a.target_entropy,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
                        frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,
                        gamma=a.gamma, eval_every=a.eval_every, checkpoint_every=a.checkpoint_every,

@@ -69,18 +69,19 @@ def make_loss(cfg: TrainConfig, actor, qvalue, action_spec):
     """torchrl's SACLoss; with ``blend > 0`` its critic target blends in the world model's Q_w."""
     from torchrl.objectives import SoftUpdate, ValueEstimators
 
+    target_entropy = "auto" if cfg.target_entropy is None else float(cfg.target_entropy)
     if cfg.effective_blend > 0:
         from agents.rl.objectives import JTPWMSACLoss, WorldModelReturn
 
         loss = JTPWMSACLoss(actor, qvalue, world_return=WorldModelReturn.load(cfg.world_model, cfg.wm_horizon,
                                                                               cfg.gamma),
                             blend=cfg.effective_blend, num_qvalue_nets=2, loss_function="l2",
-                            alpha_init=cfg.alpha_init, action_spec=action_spec)
+                            alpha_init=cfg.alpha_init, action_spec=action_spec, target_entropy=target_entropy)
     else:
         from torchrl.objectives import SACLoss
 
         loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init,
-                       action_spec=action_spec)
+                       action_spec=action_spec, target_entropy=target_entropy)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
     return loss, SoftUpdate(loss, tau=cfg.tau)
 
