@@ -17,9 +17,11 @@ def _collect(a: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     cfg = CollectConfig(task=a.task, driver=a.driver, episodes=a.episodes, seed=a.seed, action_noise=a.action_noise,
                         noise_hold=a.noise_hold, max_steps=a.max_steps, sensors=tuple(a.sensors or ()),
-                        map=MapConfig(nearest=a.map_tokens), reward=not a.no_reward)
+                        map=MapConfig(nearest=a.map_tokens), reward=not a.no_reward, executor=a.executor,
+                        expert_prob=a.expert_prob)
     _, _, manifest = collect(cfg, a.out, progress=not a.no_progress, overwrite=a.overwrite)
-    print(json.dumps({"out": str(a.out), "task": a.task, "driver": a.driver, "episodes": a.episodes,
+    print(json.dumps({"out": str(a.out), "task": a.task, "driver": a.driver, "executor": a.executor,
+                      "expert_prob": a.expert_prob, "episodes": a.episodes,
                       "transitions": manifest["transitions"], "action_noise": a.action_noise,
                       "transitions_per_s": round(manifest["stats"]["transitions_per_s"], 1),
                       "wall_s": round(manifest["stats"]["wall_s"], 1),
@@ -47,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--task", required=True)
     c.add_argument("--driver", default="expert", help="expert | no_interaction | pure_pursuit | full_throttle")
     c.add_argument("--episodes", type=int, default=1)
+    c.add_argument("--executor", default=None,
+                   help="driver whose action is executed (e.g. policy:runs/bc/policy.pt) while --driver labels "
+                        "every step's expert_action (DAgger)")
+    c.add_argument("--expert-prob", type=float, default=0.0,
+                   help="with --executor: probability that a --noise-hold chunk executes --driver's action (beta)")
     c.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
     c.add_argument("--out", required=True, help="dataset directory (written atomically)")
     c.add_argument("--action-noise", type=float, default=0.0, help="sigma of the Gaussian added to each action component")

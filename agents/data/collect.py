@@ -8,6 +8,12 @@ holds each draw for that many steps, so the bus's future departs from what its p
 others' reactions to it are what a plan-conditioned world model learns from); both the executed
 ``action`` and the driver's clean ``expert_action`` are stored.
 
+With ``executor`` (a driver spec, e.g. ``policy:runs/bc/policy.pt``) another driver's action is executed
+while ``driver`` still labels every step's ``expert_action``: the states are the executor's, the labels
+the expert's (DAgger, Ross et al. 2011). ``expert_prob`` is DAgger's beta: for each ``noise_hold`` chunk
+of steps the expert's own action is executed instead with this probability, drawn from a seeded stream
+of the episode. Noise, when asked for, is added to whichever action is executed.
+
 A row is one control step t: the observation and scene the driver acted on, the action, and what the
 step returned (reward terms, ``done``, ``terminated``, ``truncated``).
 """
@@ -48,6 +54,8 @@ class CollectConfig:
     sensors: tuple[str, ...] = ()
     map: MapConfig = field(default_factory=MapConfig)
     reward: bool = True  # store the unified reward's terms (agents.rl.reward)
+    executor: str | None = None  # driver spec whose action is executed; ``driver`` labels expert_action
+    expert_prob: float = 0.0  # with an executor: chance a noise_hold chunk executes the driver's action
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -61,6 +69,37 @@ class CollectConfig:
             raise ValueError(f"noise_hold must be an integer >= 1, got {self.noise_hold!r}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps!r}")
+        if not (np.isfinite(self.expert_prob) and 0.0 <= self.expert_prob <= 1.0):
+            raise ValueError(f"expert_prob must be a probability in [0, 1], got {self.expert_prob!r}")
+        if self.executor is None:
+            if self.expert_prob != 0.0:
+                raise ValueError(f"expert_prob = {self.expert_prob!r} needs an executor (without one the "
+                                 f"driver's action is always executed)")
+        else:
+            check_driver_spec(self.executor, "executor")
+
+
+def check_driver_spec(spec: str, what: str) -> None:
+    """A registered driver name or ``policy:PATH`` naming an existing file, else a ValueError naming it."""
+    from agents.drivers.base import POLICY_PREFIX, driver_names
+
+    if spec.startswith(POLICY_PREFIX):
+        path = Path(spec[len(POLICY_PREFIX):])
+        if not path.is_file():
+            raise ValueError(f"{what} {spec!r}: policy file {str(path)!r} does not exist")
+    elif spec not in driver_names():
+        raise ValueError(f"{what} {spec!r} is not a driver; valid: {', '.join(driver_names())}, "
+                         f"or {POLICY_PREFIX}PATH for a learned policy")
+
+
+def driver_provenance(spec: str) -> dict:
+    """What identifies a driver spec in a manifest: a policy file's sha256 (a path alone can be rewritten)."""
+    from agents.data.store import _sha256
+    from agents.drivers.base import POLICY_PREFIX
+
+    if spec.startswith(POLICY_PREFIX):
+        return {"spec": spec, "sha256": _sha256(Path(spec[len(POLICY_PREFIX):]))}
+    return {"spec": spec}
 
 
 def code_version() -> str | None:
@@ -103,6 +142,7 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         tasks.load(config.task, seed=config.seed)
     task = env.task
     driver = make_driver(config.driver)
+    executor = make_driver(config.executor) if config.executor is not None else None
     reward, term_names = _make_reward() if config.reward else (None, ())
     tokens = build_map_tokens(task.network, config.map)
     bus_size = (float(task.bus.spec.length), float(task.bus.spec.width))
@@ -112,9 +152,13 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     for k in range(config.episodes):
         ep_seed = config.seed + k
         rng = np.random.default_rng([ep_seed, 0x6E6F697365])  # the noise stream of this episode
+        beta_rng = np.random.default_rng([ep_seed, 0x62657461])  # which chunks the expert executes
         t0 = time.perf_counter()
         ts = env.reset(seed=ep_seed)
         driver.reset(env)
+        if executor is not None:
+            executor.reset(env)
+        executed_own = 0  # steps that executed the executor's action
         if reward is not None:
             reward.reset(env)
         steps = 0
@@ -127,6 +171,13 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
             obs = {name: np.asarray(v, np.float32).copy() for name, v in ts.observation.items()}
             clean = validate_action(np.asarray(driver.act(ts), np.float64))
             action = clean
+            if executor is not None:  # asked every step, so a driver with memory sees the whole episode
+                own = validate_action(np.asarray(executor.act(ts), np.float64))
+                if steps % config.noise_hold == 0:
+                    expert_turn = bool(beta_rng.random() < config.expert_prob)
+                if not expert_turn:
+                    action = own
+                    executed_own += 1
             if config.action_noise > 0:
                 if steps % config.noise_hold == 0:
                     noise = rng.normal(0.0, config.action_noise, 3)
@@ -151,7 +202,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         wall = time.perf_counter() - t0
         sim_wall += wall
         episodes.append({"episode": k, "seed": ep_seed, "steps": steps, "status": task.monitor.status.value,
-                         "route_completion": float(task.monitor.route_completion)})
+                         "route_completion": float(task.monitor.route_completion),
+                         **({"executor_steps": executed_own} if executor is not None else {})})
         walls.append(wall)
     n = len(rows["step"])
     td = TensorDict({}, batch_size=[n])
@@ -163,7 +215,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     manifest = {
         "task": config.task, "driver": config.driver, "episodes": config.episodes, "seed": config.seed,
         "episode_seeds": [e["seed"] for e in episodes], "action_noise": config.action_noise,
-        "noise_hold": config.noise_hold, "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
+        "noise_hold": config.noise_hold, "executor": driver_provenance(config.executor) if config.executor else None,
+        "expert_prob": float(config.expert_prob), "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
         "map": asdict(config.map), "map_tokens": tokens.n, "signal_groups": list(tokens.signal_groups),
         "max_agents": MAX_AGENTS, "agent_features": list(AGENT_FEATURES),
         "reward_terms": list(term_names), "code_version": code_version(), "per_episode": episodes,

@@ -1,0 +1,459 @@
+"""DAgger (Ross, Gordon & Bagnell 2011): the clone drives, the expert labels the states it visits, retrain.
+
+Behaviour cloning learns from the expert's own states only; where the clone's small mistakes take it,
+nothing in the data says how to recover. DAgger aggregates those states, each labelled with the
+expert's action, and clones the aggregate again::
+
+    python -m agents.scripts.dagger --task bus_route --iterations 3 --episodes-per-iter 2 \\
+        --out out/dagger_route --docs docs/learning/dagger_bus_route
+
+Iteration 0 is BC on the expert data: ``learning_experiments.collect_expert`` records it (or
+``--expert-data DIRS`` names recorded sets), and like that script's BC it clones the episodes the expert
+completed. Iteration i >= 1 drives ``--episodes-per-iter`` episodes with ``executor =
+policy:<iteration i-1's policy>`` and the expert labelling every step's ``expert_action``; each
+``--beta-hold`` chunk of steps executes the expert's action instead with probability ``beta_i = beta0 x
+decay^(i-1)`` (DAgger's mixture policy; 0.5, 0.25, 0.125 by default). BC is then retrained from scratch
+on all the data so far with ``train.train`` (the project's BC, unchanged: iteration 0 is the baseline's
+clone), and the policy is driven on the validation seeds under the test's rules.
+
+Frames: an iteration is charged every environment frame recorded so far (all expert frames, those of
+episodes the clone drops included, plus every DAgger frame). Seeds: expert data 2000 on (``EXPERT_SEED``),
+the DAgger episodes of training seed k from ``k x TRAIN_SEED_STRIDE + DAGGER_SEED`` on, validation
+``VALIDATION_SEEDS``, test ``TEST_SEED_BASE`` on; the test seeds are driven once, by the final policy,
+and choose nothing. Finished steps are kept: a rerun with the same configuration skips them
+(``--iterations`` may grow).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.scripts.config import TEST_SEED_BASE, TRAIN_SEED_STRIDE, VALIDATION_SEEDS, TrainConfig
+from agents.scripts.learning_experiments import (EXPERT_SEED, _mean_std, collect_expert, evaluate_policy,
+                                                 expert_subset, run_one)
+from unicve_sim.validation import check_fields
+
+#: DAgger episodes of training seed k start at k x TRAIN_SEED_STRIDE + DAGGER_SEED (above the expert's
+#: EXPERT_SEED .. EXPERT_SEED + 999, below the next training seed's block)
+DAGGER_SEED = EXPERT_SEED + 1000
+CONFIG_FILE = "dagger_config.json"
+#: steps of train()'s own end-of-run check (see DaggerConfig.bc_config)
+TRAIN_CHECK_STEPS = 1
+#: what a rerun may change without invalidating finished iterations
+EXTENDABLE = ("iterations", "test_episodes", "test_bc", "workers")
+METRICS = ("route_completion", "driving_score", "extended_driving_score", "collisions", "completed")
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """One DAgger experiment. ``bc_steps``: gradient steps of every iteration's BC (the data grows, the
+    steps do not: 6000 is the bus_route baseline's). ``max_episode_steps`` truncates the DAgger episodes;
+    validation and test episodes run under the test's rules (``evaluate_policy``), as the baseline's did."""
+
+    task: str = "bus_route"
+    iterations: int = 3
+    episodes_per_iter: int = 2
+    beta0: float = 0.5
+    beta_decay: float = 0.5
+    beta_hold: int = 5  # steps (0.5 s) per draw of who drives: the expert noise data's noise_hold
+    bc_steps: int = 6000
+    seeds: int = 1
+    expert_episodes: int = 16
+    expert_data: tuple[str, ...] = ()
+    val_episodes: int = 5
+    test_episodes: int = 10
+    test_bc: bool = False  # also drive iteration 0's clone on the test seeds (the BC baseline, same seeds)
+    max_episode_steps: int | None = 4000
+    workers: int = 1  # training seeds run at once
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        for name in ("episodes_per_iter", "beta_hold", "bc_steps", "seeds", "val_episodes", "test_episodes",
+                     "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DaggerConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("iterations", "expert_episodes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"DaggerConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("beta0", "beta_decay"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"DaggerConfig.{name} must be in [0, 1], got {v!r}")
+        if self.val_episodes > len(VALIDATION_SEEDS):
+            raise ValueError(f"DaggerConfig.val_episodes must be <= {len(VALIDATION_SEEDS)} (the validation "
+                             f"seeds), got {self.val_episodes!r}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"DaggerConfig.max_episode_steps must be None or >= 1, got {self.max_episode_steps!r}")
+        if not self.expert_data and self.expert_episodes < 1:
+            raise ValueError("DaggerConfig: expert_episodes must be >= 1 without expert_data")
+        per_seed = self.iterations * self.episodes_per_iter
+        if DAGGER_SEED + per_seed > TRAIN_SEED_STRIDE:
+            raise ValueError(f"DaggerConfig: {self.iterations} iterations x {self.episodes_per_iter} episodes "
+                             f"= {per_seed} DAgger seeds per training seed, more than the "
+                             f"{TRAIN_SEED_STRIDE - DAGGER_SEED} its seed block holds")
+        if (self.seeds - 1) * TRAIN_SEED_STRIDE + DAGGER_SEED + per_seed > VALIDATION_SEEDS[0]:
+            raise ValueError(f"DaggerConfig.seeds = {self.seeds!r}: the DAgger seeds would reach the validation seeds")
+        TrainConfig(task=self.task)  # names the task when it is unknown
+
+    def beta(self, iteration: int) -> float:
+        """The expert's share of the executed chunks in iteration ``iteration`` >= 1."""
+        return self.beta0 * self.beta_decay ** (iteration - 1)
+
+    def collection_seed(self, seed: int, iteration: int) -> int:
+        """First episode seed of training seed ``seed``'s DAgger iteration ``iteration`` >= 1."""
+        return seed * TRAIN_SEED_STRIDE + DAGGER_SEED + (iteration - 1) * self.episodes_per_iter
+
+    def validation_seeds(self) -> list[int]:
+        return list(VALIDATION_SEEDS[: self.val_episodes])
+
+    def test_seeds(self) -> list[int]:
+        return [TEST_SEED_BASE + i for i in range(self.test_episodes)]
+
+    def bc_config(self, data: tuple[str, ...], seed: int) -> TrainConfig:
+        """The BC run of an iteration: the learning comparison's BC (same networks, optimiser, batches and
+        seed, so iteration 0 on the same data is its clone, weight for weight). ``train`` always ends with
+        its own check under the training rules; DAgger's validation is ``evaluate_policy``, so that check
+        is cut to TRAIN_CHECK_STEPS steps of one seed (on bus_route it would cost about a minute an
+        iteration); its numbers in ``bc/result.json`` mean nothing."""
+        return TrainConfig(algo="bc", task=self.task, frames=self.bc_steps, bc_data=data, seed=seed,
+                           checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
+                           max_episode_steps=TRAIN_CHECK_STEPS)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DaggerConfig:
+        d = {k: v for k, v in d.items() if k in {f.name for f in fields(cls)}}
+        d["expert_data"] = tuple(d.get("expert_data", ()))
+        return cls(**d)
+
+
+# -- data ----------------------------------------------------------------------------------------------------
+def expert_data(cfg: DaggerConfig, out: Path) -> tuple[list[str], str, int, int]:
+    """(expert dirs, the completed-episodes clone set, frames recorded, frames cloned) of iteration 0."""
+    dirs = [str(Path(d)) for d in cfg.expert_data] or collect_expert(cfg.task, out, cfg.expert_episodes)
+    recorded = sum(json.loads((Path(d) / "manifest.json").read_text())["transitions"] for d in dirs)
+    clone, _, kept = expert_subset(cfg.task, out, dirs, 1.0)
+    return dirs, clone, recorded, kept
+
+
+def check_seeds(cfg: DaggerConfig, dirs: list[str]) -> None:
+    """No DAgger episode reuses an expert, validation or test seed (a given --expert-data could hold any)."""
+    taken: dict[int, str] = {}
+    for d in dirs:
+        m = json.loads((Path(d) / "manifest.json").read_text())
+        if m["task"] != cfg.task:
+            raise ValueError(f"expert data {d} is of task {m['task']!r}, not {cfg.task!r}")
+        taken.update({int(s): f"expert data {d}" for s in m["episode_seeds"]})
+    taken.update({s: "the validation seeds" for s in VALIDATION_SEEDS})
+    taken.update({s: "the test seeds" for s in cfg.test_seeds()})
+    for seed in range(cfg.seeds):
+        for it in range(1, cfg.iterations + 1):
+            first = cfg.collection_seed(seed, it)
+            clash = [s for s in range(first, first + cfg.episodes_per_iter) if s in taken]
+            if clash:
+                raise ValueError(f"DAgger seed {clash[0]} (training seed {seed}, iteration {it}) is one of "
+                                 f"{taken[clash[0]]}")
+
+
+def collect_iteration(cfg: DaggerConfig, seed: int, iteration: int, policy: Path, out: Path) -> dict[str, Any]:
+    """The DAgger episodes of one iteration: ``policy`` executes, the expert labels (kept when on disk)."""
+    from agents.data.collect import CollectConfig, collect
+
+    if not (out / "manifest.json").exists():
+        collect(CollectConfig(task=cfg.task, driver="expert", episodes=cfg.episodes_per_iter,
+                              seed=cfg.collection_seed(seed, iteration), max_steps=cfg.max_episode_steps,
+                              noise_hold=cfg.beta_hold, executor=f"policy:{policy}",
+                              expert_prob=cfg.beta(iteration)), out, progress=False)
+    return json.loads((out / "manifest.json").read_text())
+
+
+# -- one training seed -----------------------------------------------------------------------------------------
+def run_seed(cfg: DaggerConfig, seed: int, out: Path, clone: str, expert_frames: int) -> list[dict[str, Any]]:
+    """Iterations 0..cfg.iterations of training seed ``seed``; one row per iteration (finished ones are
+    read back)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from unicve_sim.io import atomic_write_json
+
+    root = out / f"seed{seed}"
+    rows: list[dict[str, Any]] = []
+    data: tuple[str, ...] = (clone,)
+    frames = expert_frames
+    for it in range(cfg.iterations + 1):
+        d = root / f"iter{it}"
+        done = d / "iteration.json"
+        if done.exists():
+            row = json.loads(done.read_text())
+            rows.append(row)
+            data, frames = tuple(row["bc_data"]), row["frames"]
+            continue
+        t0 = time.perf_counter()
+        collected = None
+        if it > 0:
+            m = collect_iteration(cfg, seed, it, Path(rows[-1]["policy"]), d / "data")
+            data = (*data, str(d / "data"))
+            frames += int(m["transitions"])
+            collected = {"seeds": m["episode_seeds"], "frames": int(m["transitions"]), "beta": cfg.beta(it),
+                         "executor": m["executor"], "per_episode": m["per_episode"]}
+        t1 = time.perf_counter()
+        result = run_one(cfg.bc_config(data, seed), d / "bc")
+        t2 = time.perf_counter()
+        policy = d / "bc" / "policy.pt"
+        val = evaluate_policy(f"policy:{policy}", cfg.task, cfg.validation_seeds(), d / "validation.json")
+        t3 = time.perf_counter()
+        row = {"seed": seed, "iteration": it, "beta": cfg.beta(it) if it else 1.0, "frames": frames,
+               "trained_frames": int(result["frames"]), "bc_data": list(data), "policy": str(policy),
+               "collected": collected, "bc_wall_s": float(result["wall_s"]),
+               "validation": {k: _mean_std(val, k)[0] for k in METRICS}, "validation_rows": val,
+               "wall_s": {"collect": t1 - t0, "train": t2 - t1, "validate": t3 - t2}}
+        atomic_write_json(done, row)
+        rows.append(row)
+        v = row["validation"]
+        print(f"seed {seed} iteration {it}: {frames} frames charged, {row['trained_frames']} trained on; "
+              f"validation RC {v['route_completion']:.1f} DS {v['driving_score']:.1f} "
+              f"completed {100 * v['completed']:.0f} % ({t3 - t0:.0f} s)", flush=True)
+    return rows
+
+
+# -- the experiment ----------------------------------------------------------------------------------------------
+def check_resume(cfg: DaggerConfig, out: Path) -> None:
+    """A rerun in the same --out must be the same experiment (only EXTENDABLE fields may change)."""
+    from unicve_sim.io import atomic_write_json
+
+    path = out / CONFIG_FILE
+    if path.exists():
+        saved = DaggerConfig.from_dict(json.loads(path.read_text()))
+        if replace(saved, **{k: getattr(cfg, k) for k in EXTENDABLE}) != cfg:
+            diff = {k: (getattr(saved, k), getattr(cfg, k)) for k in saved.to_dict()
+                    if k not in EXTENDABLE and getattr(saved, k) != getattr(cfg, k)}
+            raise ValueError(f"{out} holds a DAgger run with another configuration ({path}): "
+                             f"(saved, given) {diff}; choose another --out")
+    atomic_write_json(path, cfg.to_dict())
+
+
+class _Done:
+    """A call already made, read like a future: one code path with and without a worker pool."""
+
+    def __init__(self, value: Any):
+        self.value = value
+
+    def result(self) -> Any:
+        return self.value
+
+
+def _run_now(fn, *args) -> _Done:
+    return _Done(fn(*args))
+
+
+def run(cfg: DaggerConfig, out: Path, command: str = "") -> dict[str, Any]:
+    """Every training seed's DAgger loop, then the test episodes of the final policies; the results dict."""
+    from agents.worker_pool import worker_pool
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    check_resume(cfg, out)
+    dirs, clone, expert_frames, cloned = expert_data(cfg, out)
+    check_seeds(cfg, dirs)
+    print(f"expert frames {expert_frames} ({cloned} in completed episodes: iteration 0 clones those)", flush=True)
+    parallel = cfg.workers > 1 and cfg.seeds > 1
+    with worker_pool(min(cfg.workers, cfg.seeds)) if parallel else nullcontext() as pool:
+        submit = pool.submit if pool is not None else _run_now
+        futures = [submit(run_seed, cfg, s, out, clone, expert_frames) for s in range(cfg.seeds)]
+        curves = [f.result() for f in futures]
+        finals = {f"dagger_seed{s}": rows[-1] for s, rows in enumerate(curves)}
+        if cfg.test_bc:
+            finals.update({f"bc_seed{s}": rows[0] for s, rows in enumerate(curves)})
+        tests = {name: submit(evaluate_policy, f"policy:{r['policy']}", cfg.task, cfg.test_seeds(),
+                              out / f"seed{r['seed']}" / f"test_eval_iter{r['iteration']}.json")
+                 for name, r in finals.items()}
+        evals = {name: f.result() for name, f in tests.items()}
+    summary = [test_summary(algo, evals, curves) for algo in ("dagger", "bc") if f"{algo}_seed0" in evals]
+    return {"task": cfg.task, "command": command, "config": cfg.to_dict(), "expert_data": dirs,
+            "expert_frames": expert_frames, "expert_frames_cloned": cloned, "test_seeds": cfg.test_seeds(),
+            "validation_seeds": cfg.validation_seeds(), "iterations": iteration_summary(curves), "curves": curves,
+            "summary": summary, "evaluations": evals, "wall_s": time.perf_counter() - t0}
+
+
+def iteration_summary(curves: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per iteration: mean and std over training seeds of the validation metrics and the frames."""
+    out = []
+    for it in range(min(len(c) for c in curves)):
+        rows = [c[it] for c in curves]
+        r: dict[str, Any] = {"iteration": it, "beta": rows[0]["beta"], "seeds": len(rows)}
+        for k in ("frames", "trained_frames"):
+            r[k], r[f"{k}_std_over_seeds"] = _mean_std(rows, k)
+        for k in METRICS:
+            r[k], r[f"{k}_std_over_seeds"] = _mean_std([row["validation"] for row in rows], k)
+        col = [row["collected"] for row in rows if row["collected"]]
+        if col:
+            eps = [e for c in col for e in c["per_episode"]]
+            r["collection_route_completion"] = float(np.mean([e["route_completion"] for e in eps]))
+            r["collection_policy_share"] = float(sum(e["executor_steps"] for e in eps) / sum(e["steps"] for e in eps))
+        out.append(r)
+    return out
+
+
+def test_summary(algo: str, evals: dict[str, list[dict]], curves: list[list[dict[str, Any]]]) -> dict[str, Any]:
+    """One test-table row: mean over training seeds of each seed's test mean, and the std over seeds."""
+    names = sorted(n for n in evals if n.startswith(f"{algo}_seed"))
+    per_seed = [{k: _mean_std(evals[n], k)[0] for k in METRICS} for n in names]
+    row: dict[str, Any] = {"algo": algo, "seeds": len(names)}
+    for k in METRICS:
+        row[k], row[f"{k}_std_over_seeds"] = _mean_std(per_seed, k)
+    final = [c[-1] if algo == "dagger" else c[0] for c in curves]
+    row["iteration"] = final[0]["iteration"]
+    row["env_frames"] = float(np.mean([r["frames"] for r in final]))
+    row["updates_mean"] = 0.0  # BC: gradient steps, not RL updates (as in the learning comparison's table)
+    # the run's wall time up to that policy: collection, training and validation of every iteration so far
+    row["wall_s_mean"] = float(np.mean([sum(sum(r["wall_s"].values()) for r in c[: f["iteration"] + 1])
+                                        for c, f in zip(curves, final)]))
+    return row
+
+
+# -- reports -----------------------------------------------------------------------------------------------------
+def _f(r: dict[str, Any], k: str, scale: float = 1.0, digits: int = 1) -> str:
+    v, s = scale * r[k], scale * r[f"{k}_std_over_seeds"]
+    return f"{v:.{digits}f} ({s:.{digits}f})" if r["seeds"] > 1 else f"{v:.{digits}f}"
+
+
+def markdown(res: dict[str, Any]) -> str:
+    cfg = res["config"]
+    intro = (f"Iteration 0 clones the expert: {res['expert_frames']} expert frames recorded, "
+             f"{res['expert_frames_cloned']} of them in episodes the expert completed (what BC clones). Each later "
+             f"iteration drives {cfg['episodes_per_iter']} episode(s) with the previous policy executing and the "
+             f"expert labelling every step (the expert executes a {cfg['beta_hold']}-step chunk with probability "
+             f"beta), then retrains BC ({cfg['bc_steps']} steps, from scratch) on everything so far. Env frames: "
+             f"every environment frame recorded up to that iteration (expert frames of dropped episodes "
+             f"included). {cfg['seeds']} training seed(s): mean (std over seeds).")
+    val = (f"Validation: {len(res['validation_seeds'])} seed(s) from {res['validation_seeds'][0]}, the test's "
+           f"rules (collisions do not end an episode, 60 s standing still does). Collection RC: the DAgger "
+           f"episodes' route completion (the mixture drove them).")
+    lines = [f"# DAgger on `{res['task']}`", "", "Made by", "", "```bash", res["command"], "```", "", intro, "",
+             val, "",
+             ("| iteration | beta | env frames | frames trained on | val RC | val DS | val completed "
+              "| collection RC | policy's share of executed steps |"),
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["iterations"]:
+        share = f"{100 * r['collection_policy_share']:.0f} %" if "collection_policy_share" in r else "-"
+        crc = f"{r['collection_route_completion']:.1f}" if "collection_route_completion" in r else "-"
+        lines.append(f"| {r['iteration']} | {r['beta']:.3g} | {r['frames']:.0f} | {r['trained_frames']:.0f} | "
+                     f"{_f(r, 'route_completion')} | {_f(r, 'driving_score')} | {_f(r, 'completed', 100, 0)} % | "
+                     f"{crc} | {share} |")
+    seeds = res["test_seeds"]
+    test = (f"Test: {len(seeds)} held-out seeds ({seeds[0]}..{seeds[-1]}), driven once by the final policy "
+            f"(mean over training seeds, std over seeds), in the columns of the learning comparison's table.")
+    lines += ["", test, "",
+              "| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["summary"]:
+        name = f"{r['algo']} (iteration {r['iteration']}, {r['env_frames']:.0f} frames)"
+        lines.append(f"| {name} | {r['seeds']} | {_f(r, 'route_completion')} | {_f(r, 'driving_score')} | "
+                     f"{_f(r, 'extended_driving_score')} | {r['collisions']:.2f} | {100 * r['completed']:.0f} % | "
+                     f"{r['updates_mean']:.0f} | {r['wall_s_mean']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(res: dict[str, Any], path: Path) -> None:
+    """Validation DS and RC against the environment frames charged: one thin line a seed, the mean bold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from unicve_sim.io import atomic_path
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, label in zip(axes, ("driving_score", "route_completion"), ("validation DS", "validation RC")):
+        for rows in res["curves"]:
+            ax.plot([r["frames"] for r in rows], [r["validation"][key] for r in rows], "o-", color="tab:purple",
+                    alpha=0.3, lw=1)
+        it = res["iterations"]
+        fr = np.array([r["frames"] for r in it])
+        m = np.array([r[key] for r in it])
+        s = np.array([r[f"{key}_std_over_seeds"] for r in it])
+        ax.plot(fr, m, "o-", color="tab:purple", lw=2.5, label=f"DAgger (mean of {len(res['curves'])})")
+        ax.fill_between(fr, m - s, m + s, color="tab:purple", alpha=0.12)
+        for r in it:
+            ax.annotate(str(r["iteration"]), (r["frames"], r[key]), textcoords="offset points", xytext=(4, 4),
+                        fontsize=8)
+        ax.set_xlabel("environment frames (expert + DAgger)")
+        ax.set_ylabel(label)
+        ax.set_ylim(0, 105)
+        ax.legend(loc="lower right")
+    fig.suptitle(f"{res['task']}: DAgger iterations (0 = BC on the expert data)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
+    plt.close(fig)
+
+
+def write_results(res: dict[str, Any], out: Path, docs: Path | None) -> None:
+    from unicve_sim.io import atomic_write_json, atomic_write_text
+
+    atomic_write_json(out / "results.json", res)
+    if docs is not None:
+        docs.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(docs / "results.json", res)
+        atomic_write_text(docs / "results.md", markdown(res))
+        plot_curves(res, docs / "learning_curves.png")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = DaggerConfig()
+    p = argparse.ArgumentParser(prog="python -m agents.scripts.dagger", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--task", default=d.task)
+    p.add_argument("--out", type=Path, required=True, help="data, policies and evaluations (resumable)")
+    p.add_argument("--docs", type=Path, default=None, help="write results.md, results.json and the curves here")
+    p.add_argument("--iterations", type=int, default=d.iterations, help="DAgger iterations after iteration 0 (BC)")
+    p.add_argument("--episodes-per-iter", type=int, default=d.episodes_per_iter, help="DAgger episodes per iteration")
+    p.add_argument("--beta0", type=float, default=d.beta0, help="expert share of the executed chunks in iteration 1")
+    p.add_argument("--beta-decay", type=float, default=d.beta_decay, help="beta_i = beta0 x decay^(i-1)")
+    p.add_argument("--beta-hold", type=int, default=d.beta_hold, help="steps per draw of who executes")
+    p.add_argument("--bc-steps", type=int, default=d.bc_steps, help="BC gradient steps per iteration")
+    p.add_argument("--seeds", type=int, default=d.seeds, help="training seeds (each runs the whole loop)")
+    p.add_argument("--expert-episodes", type=int, default=d.expert_episodes,
+                   help="expert episodes recorded for iteration 0 (without --expert-data)")
+    p.add_argument("--expert-data", nargs="*", default=[], help="recorded expert datasets to use instead")
+    p.add_argument("--val-episodes", type=int, default=d.val_episodes, help="validation seeds per iteration")
+    p.add_argument("--test-episodes", type=int, default=d.test_episodes, help="held-out test episodes, final policy")
+    p.add_argument("--test-bc", action="store_true", help="drive iteration 0's clone on the test seeds too")
+    p.add_argument("--max-episode-steps", type=int, default=d.max_episode_steps, help="truncate DAgger episodes")
+    p.add_argument("--workers", type=int, default=d.workers, help="training seeds run at once")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        cfg = DaggerConfig(task=a.task, iterations=a.iterations, episodes_per_iter=a.episodes_per_iter,
+                           beta0=a.beta0, beta_decay=a.beta_decay, beta_hold=a.beta_hold, bc_steps=a.bc_steps,
+                           seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
+                           val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
+                           max_episode_steps=a.max_episode_steps, workers=a.workers)
+    except ValueError as e:
+        p.error(str(e))
+    res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))
+    write_results(res, a.out, a.docs)
+    print(markdown(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

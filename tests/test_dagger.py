@@ -1,0 +1,149 @@
+"""DAgger: collection with another executor (expert labels), bad settings, and a tiny loop end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import tasks
+from agents.data.collect import CollectConfig, collect
+from tasks.free_drive import FreeDrive
+
+
+class ShortDrive(FreeDrive):
+    """40 m of the empty route: a fast environment, and validation and test episodes (never truncated)
+    that end within seconds."""
+
+    name = "dagger_short_drive"
+
+    @classmethod
+    def default_config(cls, **options):
+        return super().default_config(**{"end_s": 45.0, **options})
+
+
+tasks.register(ShortDrive.name, __name__, "ShortDrive")
+FULL = np.array([1.0, 0.0, 0.0], np.float32)  # full_throttle's action
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def test_executor_acts_expert_labels():
+    cfg = CollectConfig(ShortDrive.name, episodes=1, seed=3, max_steps=30, executor="full_throttle", reward=False)
+    td, _, m = collect(cfg, progress=False)
+    assert torch.equal(td["action"], torch.as_tensor(FULL).expand(30, 3))  # the executor's action ran
+    assert not torch.allclose(td["expert_action"], td["action"])  # the expert's labels are its own
+    assert m["executor"] == {"spec": "full_throttle"} and m["expert_prob"] == 0.0
+    assert m["per_episode"][0]["executor_steps"] == 30
+
+    td1, _, m1 = collect(CollectConfig(ShortDrive.name, episodes=1, seed=3, max_steps=30, executor="full_throttle",
+                                       expert_prob=1.0, reward=False), progress=False)
+    assert torch.equal(td1["action"], td1["expert_action"]) and m1["per_episode"][0]["executor_steps"] == 0
+
+
+def test_expert_prob_mixes_per_chunk_and_is_seeded(tmp_path):
+    cfg = CollectConfig(ShortDrive.name, episodes=1, seed=4, max_steps=40, executor="full_throttle",
+                        expert_prob=0.5, noise_hold=5, reward=False)
+    a, _, m = collect(cfg, tmp_path / "a", progress=False)
+    collect(cfg, tmp_path / "b", progress=False)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    for f in files:  # same seed, same bytes
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    own = (a["action"] == torch.as_tensor(FULL)).all(-1)
+    expert = (a["action"] == a["expert_action"]).all(-1)
+    assert bool((own | expert).all())
+    chunks = own.reshape(8, 5)
+    assert bool((chunks == chunks[:, :1]).all())  # one draw per noise_hold chunk
+    assert 0 < int(chunks[:, 0].sum()) < 8 and m["per_episode"][0]["executor_steps"] == int(own.sum())
+
+
+def test_policy_executor_is_recorded_with_its_hash(tmp_path):
+    import shutil
+
+    policy = tmp_path / "p.pt"
+    shutil.copy("assets/policies/bc_bus_route.pt", policy)
+    td, _, m = collect(CollectConfig(ShortDrive.name, episodes=1, seed=5, max_steps=5, executor=f"policy:{policy}",
+                                     reward=False), progress=False)
+    assert m["executor"]["spec"] == f"policy:{policy}" and len(m["executor"]["sha256"]) == 64
+    assert not torch.equal(td["action"], td["expert_action"])
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"executor": "no_such_driver"}, "executor"),
+    ({"executor": "policy:/nonexistent/policy.pt"}, "executor"),
+    ({"executor": "full_throttle", "expert_prob": -0.1}, "expert_prob"),
+    ({"executor": "full_throttle", "expert_prob": 1.5}, "expert_prob"),
+    ({"executor": "full_throttle", "expert_prob": float("nan")}, "expert_prob"),
+    ({"executor": "full_throttle", "expert_prob": "0.5"}, "expert_prob"),
+    ({"expert_prob": 0.5}, "expert_prob"),  # without an executor the expert always drives
+    ({"executor": 3}, "executor"),
+])
+def test_bad_executor_settings_name_themselves(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        CollectConfig(ShortDrive.name, **kwargs)
+
+
+def test_cli_exposes_executor(tmp_path, capsys):
+    from agents.data.cli import main
+
+    out = tmp_path / "d"
+    assert main(["collect", "--task", ShortDrive.name, "--max-steps", "5", "--out", str(out), "--no-progress",
+                 "--executor", "full_throttle", "--expert-prob", "0.25", "--no-reward"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["executor"] == {"spec": "full_throttle"} and m["expert_prob"] == 0.25
+    assert json.loads(capsys.readouterr().out)["executor"] == "full_throttle"
+
+
+@pytest.mark.parametrize("kwargs, name", [({"beta0": 1.5}, "beta0"), ({"beta_decay": -1.0}, "beta_decay"),
+                                          ({"iterations": -1}, "iterations"), ({"val_episodes": 6}, "val_episodes"),
+                                          ({"task": "no_such_task"}, "no_such_task"), ({"seeds": 0}, "seeds")])
+def test_bad_dagger_config_names_the_value(kwargs, name):
+    from agents.scripts.dagger import DaggerConfig
+
+    with pytest.raises(ValueError, match=name):
+        DaggerConfig(**kwargs)
+
+
+def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
+    from agents.scripts import dagger, learning_experiments
+    from agents.scripts.config import TEST_SEED_BASE, VALIDATION_SEEDS
+
+    out, docs = tmp_path / "out", tmp_path / "docs"
+    argv = ["--task", ShortDrive.name, "--out", str(out), "--docs", str(docs), "--iterations", "1",
+            "--episodes-per-iter", "1", "--expert-episodes", "1", "--bc-steps", "150", "--val-episodes", "1",
+            "--test-episodes", "1", "--max-episode-steps", "60"]
+    assert dagger.main(argv) == 0
+    res = json.loads((docs / "results.json").read_text())
+    assert (docs / "results.md").read_text().startswith(f"# DAgger on `{ShortDrive.name}`")
+    assert (docs / "learning_curves.png").stat().st_size > 0
+    assert (out / "dagger_config.json").exists() and (out / "results.json").exists()
+    rows = res["curves"][0]
+    assert [r["iteration"] for r in rows] == [0, 1] and rows[1]["beta"] == 0.5
+    expert = json.loads((out / "data" / f"{ShortDrive.name}-noisy" / "manifest.json").read_text())  # 1 episode
+    dag = json.loads((out / "seed0" / "iter1" / "data" / "manifest.json").read_text())
+    assert dag["executor"]["spec"] == f"policy:{out / 'seed0' / 'iter0' / 'bc' / 'policy.pt'}"
+    assert dag["expert_prob"] == 0.5 and dag["episode_seeds"] == [dagger.DAGGER_SEED]
+    # charged: every recorded frame so far; trained on: the completed expert episodes + every DAgger frame
+    assert rows[0]["frames"] == expert["transitions"] == res["expert_frames"]
+    assert rows[1]["frames"] == rows[0]["frames"] + dag["transitions"]
+    assert rows[1]["trained_frames"] == res["expert_frames_cloned"] + dag["transitions"]
+    assert res["validation_seeds"] == [VALIDATION_SEEDS[0]] and res["test_seeds"] == [TEST_SEED_BASE]
+    assert res["summary"][0]["algo"] == "dagger" and res["summary"][0]["iteration"] == 1
+    assert "| dagger (iteration 1" in (docs / "results.md").read_text()
+
+    def must_not_run(*a, **k):
+        raise AssertionError("a finished step ran again")
+
+    monkeypatch.setattr(dagger, "run_one", must_not_run)
+    monkeypatch.setattr(dagger, "collect_iteration", must_not_run)
+    monkeypatch.setattr(learning_experiments, "_drive", must_not_run)  # validation and test: read back
+    assert dagger.main(argv) == 0
+    again = json.loads((docs / "results.json").read_text())
+    assert again["curves"] == res["curves"] and again["evaluations"] == res["evaluations"]
+    with pytest.raises(ValueError, match="bc_steps"):
+        dagger.main([("151" if prev == "--bc-steps" else a) for prev, a in zip(["", *argv], argv)])
