@@ -248,6 +248,9 @@ def test_forward_equals_the_written_out_model(data_dir):
             assert (scale.transpose(1, 2)[~v] == 1).all()
             p_loc, probs = m.predict(b, use_plan)
             assert torch.equal(p_loc, loc)
+            dense = dict(b, valid=torch.ones_like(v))  # every slot present: the packing's copy-free path
+            for got, want in zip(m(dense, use_plan), _written_out(m, dense, use_plan)):
+                torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
             torch.testing.assert_close(probs, torch.softmax(_written_out(m, b, use_plan)[2], -1), rtol=1e-5, atol=1e-5)
 
 

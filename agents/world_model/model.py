@@ -160,18 +160,26 @@ class Packing:
         self.flat = self.b * self.N + self.n  # into (B*N)
         self.rows = self.b * self.width + self.n  # into (B*N')
         self.count = valid.sum(1)  # (B,)
+        # every slot up to N' filled in every scene: the rows are the layout itself, no copies between them
+        self.dense = len(self.b) == self.B * self.width
 
     def take(self, x: torch.Tensor) -> torch.Tensor:
         """(B,N,...) -> the present rows (P,...)."""
+        if self.dense:
+            return x[:, : self.width].reshape(self.B * self.width, *x.shape[2:])
         return x.reshape(self.B * self.N, *x.shape[2:])[self.flat]
 
     def scatter(self, x: torch.Tensor) -> torch.Tensor:
         """(P,c) -> (B,N',c), zeros where no agent is."""
+        if self.dense:
+            return x.view(self.B, self.width, -1)
         out = x.new_zeros(self.B * self.width, x.shape[-1])
         return out.index_copy_(0, self.rows, x).view(self.B, self.width, -1)
 
     def gather(self, x: torch.Tensor) -> torch.Tensor:
         """(B,N',c) -> (P,c)."""
+        if self.dense:
+            return x.reshape(self.B * self.width, -1)
         return x.reshape(self.B * self.width, -1)[self.rows]
 
 
