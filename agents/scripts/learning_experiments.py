@@ -229,7 +229,8 @@ def main(argv=None) -> int:
         summary.append(row)
     out = {"task": a.task, "expert_frames": total, "expert_frames_cloned": clone_kept,
            "warm_start_frames": warm_frames, "warm_start_frames_cloned": warm_kept, "own_frames": own,
-           "demo_ratio": a.demo_ratio, "target_entropy": a.target_entropy,
+           "demo_ratio": a.demo_ratio, "target_entropy": a.target_entropy, "bc_lambda": a.bc_lambda,
+           "critic_warmup": a.critic_warmup,
            "test_seeds": test_seeds, "summary": summary, "evaluations": evals,
            "curves": {f"{k[0]}_seed{k[1]}": r["history"] for k, r in results.items()},
            "wall_s": time.perf_counter() - t0}
@@ -256,6 +257,9 @@ def markdown(out: dict[str, Any]) -> str:
         replay = " Expert replay: none (demo_ratio 0)."
     if out.get("target_entropy") is not None:
         replay += f" SAC entropy target {out['target_entropy']:g} (default -3)."
+    if "bc_lambda" in out:
+        replay += (f" TD3+BC weight of the SAC actor loss bc_lambda {out['bc_lambda']:g}, "
+                   f"{out['critic_warmup']} critic-only updates after the warm start.")
     lines = [f"Task `{out['task']}`; every algorithm {out['expert_frames']} environment frames (SAC and UniCVE: "
              f"{out['warm_start_frames']} expert frames recorded for the warm start + {out['own_frames']} of their "
              f"own; BC: all {out['expert_frames']} expert frames).{kept} Test: {len(out['test_seeds'])} held-out seeds "
