@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from agents.scripts.config import TEST_SEED_BASE, TRAIN_SEED_STRIDE, VALIDATION_SEEDS, TrainConfig
-from agents.scripts.learning_experiments import (EXPERT_SEED, _mean_std, collect_expert, evaluate_policy,
-                                                 expert_subset, run_one)
+from agents.scripts.learning_experiments import (EXPERT_SEED, TEST_TABLE_HEADER, _mean_std, collect_expert, evaluate_policy,
+                                                 expert_subset, run_one, test_table_row)
 from unicve_sim.validation import check_fields
 
 #: DAgger episodes of training seed k start at k x TRAIN_SEED_STRIDE + DAGGER_SEED (above the expert's
@@ -356,14 +356,9 @@ def markdown(res: dict[str, Any]) -> str:
     seeds = res["test_seeds"]
     test = (f"Test: {len(seeds)} held-out seeds ({seeds[0]}..{seeds[-1]}), driven once by the final policy "
             f"(mean over training seeds, std over seeds), in the columns of the learning comparison's table.")
-    lines += ["", test, "",
-              "| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for r in res["summary"]:
-        name = f"{r['algo']} (iteration {r['iteration']}, {r['env_frames']:.0f} frames)"
-        lines.append(f"| {name} | {r['seeds']} | {_f(r, 'route_completion')} | {_f(r, 'driving_score')} | "
-                     f"{_f(r, 'extended_driving_score')} | {r['collisions']:.2f} | {100 * r['completed']:.0f} % | "
-                     f"{r['updates_mean']:.0f} | {r['wall_s_mean']:.0f} |")
+    lines += ["", test, "", *TEST_TABLE_HEADER]
+    lines += [test_table_row(f"{r['algo']} (iteration {r['iteration']}, {r['env_frames']:.0f} frames)", r)
+              for r in res["summary"]]
     return "\n".join(lines) + "\n"
 
 

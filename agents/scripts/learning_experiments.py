@@ -265,15 +265,23 @@ def markdown(out: dict[str, Any]) -> str:
              f"own; BC: all {out['expert_frames']} expert frames).{kept} Test: {len(out['test_seeds'])} held-out seeds "
              f"({out['test_seeds'][0]}..{out['test_seeds'][-1]}), mean over training seeds (std over seeds)."
              f"{replay}", "",
-             "| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in out["summary"]:
-        def f(k: str) -> str:
-            return f"{r[k]:.1f} ({r[k + '_std_over_seeds']:.1f})" if r["seeds"] > 1 else f"{r[k]:.1f}"
-        lines.append(f"| {r['algo']} | {r['seeds']} | {f('route_completion')} | {f('driving_score')} | "
-                     f"{f('extended_driving_score')} | {r['collisions']:.2f} | {100 * r['completed']:.0f} % | "
-                     f"{r.get('updates_mean', 0):.0f} | {r.get('wall_s_mean', 0):.0f} |")
+             *TEST_TABLE_HEADER]
+    lines += [test_table_row(r["algo"], r) for r in out["summary"]]
     return "\n".join(lines) + "\n"
+
+
+#: the test table's columns, shared by every learning script's report so their tables compare
+TEST_TABLE_HEADER = ("| driver | seeds | RC | DS | extended DS | collisions / episode | completed | updates | wall s / run |",
+                     "|---|---|---|---|---|---|---|---|---|")
+
+
+def test_table_row(name: str, r: dict[str, Any]) -> str:
+    """One driver's row of the test table: means, with the std over training seeds when there are several."""
+    def f(k: str) -> str:
+        return f"{r[k]:.1f} ({r[k + '_std_over_seeds']:.1f})" if r["seeds"] > 1 else f"{r[k]:.1f}"
+    return (f"| {name} | {r['seeds']} | {f('route_completion')} | {f('driving_score')} | "
+            f"{f('extended_driving_score')} | {r['collisions']:.2f} | {100 * r['completed']:.0f} % | "
+            f"{r.get('updates_mean', 0):.0f} | {r.get('wall_s_mean', 0):.0f} |")
 
 
 def plot_curves(out: dict[str, Any], path: Path) -> None:
