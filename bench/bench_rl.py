@@ -8,12 +8,17 @@ say; so the rows cover what a training run of that length sees, not a chosen str
   configures it (interaction profiles off): the bar for the wrapper; the row with the profiles on (what
   ``unicve-sim run`` steps) is beside it;
 * ``torchrl, reward w/o reference``: ``UnicveEnv.rollout`` with the unified reward minus r_l: the
-  wrapper's own cost against ``dm_env`` (target <= 10 %);
+  wrapper's own cost against ``dm_env`` (target <= 10 %); both rows reset once before their timing starts
+  and time the resets of the episodes that end inside it;
 * ``torchrl, full reward``: with r_l's expert reference planner (its cost, separately);
 * ``Collector, 1 env`` and ``Collector, ParallelEnv(2)``: frames/s into a torchrl ``Collector`` (target:
   the pair >= 1.7x one env on two cores); the same with the BEV on. ``ParallelEnv(2)`` is
   ``agents.rl.envs.parallel_env`` (its parent sleeps between polls); torchrl's own, whose parent
-  spin-polls the workers, is the row beside it.
+  spin-polls the workers, is the row beside it;
+* ``driver in the env(s)``: the same pair of rows with the driver computed inside each environment's
+  process (``make_env(driver_action="pure_pursuit")``, the policy copies its action): the parent's serial
+  work between two steps is then the collector's own, as with a batched policy network, where the rows
+  above pay ~1 ms of Python driver a frame in the parent, serially, for every environment.
 
 Runs unpinned (two workers need two cores); on a shared machine the ratios are the robust numbers.
 """
@@ -55,8 +60,9 @@ def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], r
     env = make_env(task, seed=seed, sensors=sensors, reward=reward)
     policy = ObservationDriverPolicy("pure_pursuit", 1)
     env.set_seed(seed)
+    first = env.reset()  # outside the timing, as the dm_env row's first reset
     t0 = time.perf_counter()
-    td = env.rollout(frames, policy=policy, break_when_any_done=False)
+    td = env.rollout(frames, policy=policy, break_when_any_done=False, auto_reset=False, tensordict=first)
     dt = time.perf_counter() - t0
     episodes = int(td["next", "done"].sum())
     env.close()
@@ -64,13 +70,15 @@ def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], r
 
 
 def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], workers: int,
-                    yielding: bool = True) -> dict[str, Any]:
+                    yielding: bool = True, driver_in_env: bool = False) -> dict[str, Any]:
     from torchrl.collectors import Collector
     from torchrl.envs import ParallelEnv
 
-    from agents.rl.envs import ObservationDriverPolicy, make_env, parallel_env
+    from agents.rl.envs import ObservationDriverPolicy, copy_driver_action, make_env, parallel_env
 
     kwargs = {"task": task, "sensors": sensors}
+    if driver_in_env:
+        kwargs["driver_action"] = "pure_pursuit"
     if workers > 1:
         env = parallel_env(workers, **kwargs) if yielding else \
             ParallelEnv(workers, make_env, create_env_kwargs=kwargs, mp_start_method="fork")
@@ -78,7 +86,7 @@ def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
         env = make_env(**kwargs)
     env.set_seed(seed)
     batch = 200
-    policy = ObservationDriverPolicy("pure_pursuit", workers)
+    policy = copy_driver_action if driver_in_env else ObservationDriverPolicy("pure_pursuit", workers)
     collector = Collector(env, policy=policy, frames_per_batch=batch, total_frames=frames + batch)
     it = iter(collector)
     next(it)  # warm-up batch: worker start-up and the first reset
@@ -93,6 +101,23 @@ def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
     return {"frames": got, "wall_s": dt, "frames_per_s": got / dt, "workers": workers}
 
 
+def interleaved(rows: dict[str, Any], rounds: int) -> list[dict[str, Any]]:
+    """Each row's measurement ``rounds`` times, the rows taking turns (A, B, ..., A, B, ...), so that a
+    drift of the machine's speed (30 % within minutes here) falls on all of them alike; a row's rate is
+    its frames over its wall time summed over the rounds, with each round's rate beside it."""
+    runs: dict[str, list[dict[str, Any]]] = {k: [] for k in rows}
+    for _ in range(rounds):
+        for k, fn in rows.items():
+            runs[k].append(fn())
+    out = []
+    for k, rs in runs.items():
+        row = {**rs[-1], "row": k, "frames": sum(r["frames"] for r in rs), "wall_s": sum(r["wall_s"] for r in rs)}
+        row["frames_per_s"] = row["frames"] / row["wall_s"]
+        row["rounds_frames_per_s"] = [r["frames_per_s"] for r in rs]
+        out.append(row)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from unicve_sim.io import atomic_write_json
 
@@ -101,43 +126,58 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--task", default="bus_route", help="task to measure")
     ap.add_argument("--frames", type=int, default=2000, help="timed frames per row")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode of every row")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="rounds of the rows the targets compare, interleaved (row A, row B, ..., A, B, ...)")
     ap.add_argument("--quick", action="store_true", help="a seconds-long smoke run (200 frames a row)")
     a = ap.parse_args(argv)
     frames = 200 if a.quick else a.frames
     if frames < 1:
         ap.error(f"--frames must be >= 1, got {frames}")
+    if a.rounds < 1:
+        ap.error(f"--rounds must be >= 1, got {a.rounds}")
+    if a.quick:
+        a.rounds = 1
     single_thread_env()
     if hasattr(os, "sched_setaffinity"):  # `unicve-sim bench` pins to one core: the pair needs two
         os.sched_setaffinity(0, range(os.cpu_count() or 1))
     state, bev = (), ("bev",)
-    rows = [
-        {"row": "dm_env (no torchrl, no reward)", **_dm_env_rate(a.task, frames, a.seed, state, record_profiles=False)},
-        {"row": "dm_env, interaction profiles on", **_dm_env_rate(a.task, frames, a.seed, state)},
-        {"row": "torchrl rollout, reward w/o reference", **_rollout_rate(a.task, frames, a.seed, state, False)},
-        {"row": "torchrl rollout, full reward", **_rollout_rate(a.task, frames, a.seed, state, True)},
-        {"row": "Collector, 1 env", **_collector_rate(a.task, frames, a.seed, state, 1)},
-        {"row": "Collector, ParallelEnv(2)", **_collector_rate(a.task, frames, a.seed, state, 2)},
-        {"row": "Collector, torchrl's spinning ParallelEnv(2)", **_collector_rate(a.task, frames, a.seed, state, 2,
-                                                                                 yielding=False)},
-        {"row": "Collector, 1 env, BEV", **_collector_rate(a.task, frames, a.seed, bev, 1)},
-        {"row": "Collector, ParallelEnv(2), BEV", **_collector_rate(a.task, frames, a.seed, bev, 2)},
-    ]
+    f, sd = frames, a.seed
+    rows = interleaved({
+        "dm_env (no torchrl, no reward)": lambda: _dm_env_rate(a.task, f, sd, state, record_profiles=False),
+        "torchrl rollout, reward w/o reference": lambda: _rollout_rate(a.task, f, sd, state, False),
+        "Collector, 1 env": lambda: _collector_rate(a.task, f, sd, state, 1),
+        "Collector, ParallelEnv(2)": lambda: _collector_rate(a.task, f, sd, state, 2),
+        "Collector, 1 env, driver in the env": lambda: _collector_rate(a.task, f, sd, state, 1, driver_in_env=True),
+        "Collector, ParallelEnv(2), driver in the envs": lambda: _collector_rate(a.task, f, sd, state, 2,
+                                                                                driver_in_env=True),
+    }, a.rounds)
+    rows += interleaved({
+        "dm_env, interaction profiles on": lambda: _dm_env_rate(a.task, f, sd, state),
+        "torchrl rollout, full reward": lambda: _rollout_rate(a.task, f, sd, state, True),
+        "Collector, torchrl's spinning ParallelEnv(2)": lambda: _collector_rate(a.task, f, sd, state, 2,
+                                                                               yielding=False),
+        "Collector, 1 env, BEV": lambda: _collector_rate(a.task, f, sd, bev, 1),
+        "Collector, ParallelEnv(2), BEV": lambda: _collector_rate(a.task, f, sd, bev, 2),
+    }, 1 if a.quick else max(1, a.rounds // 2))
     by = {r["row"]: r["frames_per_s"] for r in rows}
     overhead = by["dm_env (no torchrl, no reward)"] / by["torchrl rollout, reward w/o reference"] - 1.0
     speedup = by["Collector, ParallelEnv(2)"] / by["Collector, 1 env"]
     speedup_bev = by["Collector, ParallelEnv(2), BEV"] / by["Collector, 1 env, BEV"]
+    speedup_env = by["Collector, ParallelEnv(2), driver in the envs"] / by["Collector, 1 env, driver in the env"]
     profiles_ms = 1e3 * (1 / by["dm_env, interaction profiles on"] - 1 / by["dm_env (no torchrl, no reward)"])
     reference_ms = 1e3 * (1 / by["torchrl rollout, full reward"] - 1 / by["torchrl rollout, reward w/o reference"])
     targets = [target("torchrl wrapper + reward over dm_env (fraction)", overhead, "<=", 0.10),
-               target("ParallelEnv(2) over one env, state (x)", speedup, ">=", 1.7),
+               target("ParallelEnv(2) over one env, state, driver in the parent (x)", speedup, ">=", 1.7),
+               target("ParallelEnv(2) over one env, state, driver in the envs (x)", speedup_env, ">=", 1.7),
                target("ParallelEnv(2) over one env, BEV (x)", speedup_bev, ">=", 1.7)]
     out = {"machine": machine_info(), "task": a.task, "frames": frames, "seed": a.seed,
-           "load_average": list(os.getloadavg()), "rows": rows,
+           "rounds": a.rounds, "load_average": list(os.getloadavg()), "rows": rows,
            "derived": {"wrapper_overhead_fraction": overhead, "parallel_speedup_state": speedup,
+                       "parallel_speedup_state_driver_in_envs": speedup_env,
                        "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms,
                        "interaction_profiles_ms_per_frame": profiles_ms},
            "targets": targets}
-    print(markdown_table(rows, ["row", "frames", "frames_per_s", "wall_s"]))
+    print(markdown_table(rows, ["row", "frames", "frames_per_s", "wall_s", "rounds_frames_per_s"]))
     print(markdown_table(targets, ["target", "measured", "bar", "met"]))
     if a.json:
         atomic_write_json(a.json, out)

@@ -143,12 +143,12 @@ def test_bad_seed_and_bad_action_are_clear_errors():
 def test_parallel_env_feeds_a_collector():
     from torchrl.collectors import Collector
 
-    from agents.rl.envs import parallel_env
+    from agents.rl.envs import copy_driver_action, parallel_env
 
-    penv = parallel_env(2, task="car_following")
+    penv = parallel_env(2, task="car_following", driver_action="pure_pursuit")  # the driver in the workers
     try:
         penv.set_seed(3)
-        collector = Collector(penv, policy=None, frames_per_batch=40, total_frames=80)
+        collector = Collector(penv, policy=copy_driver_action, frames_per_batch=40, total_frames=80)
         batches = list(collector)
         collector.shutdown()
     finally:
@@ -160,6 +160,20 @@ def test_parallel_env_feeds_a_collector():
     assert torch.isfinite(b["next", "reward"]).all()
     # the two workers drive different episodes (seeds 3 and 4)
     assert not torch.equal(b["ego_state"][0], b["ego_state"][1])
+    assert torch.equal(b["action"], b["driver_action"]) and bool((b["action"][..., 0] > 0).any())
+
+
+def test_driver_action_in_the_env_equals_the_driver_in_the_policy():
+    from agents.rl.envs import ObservationDriverPolicy, copy_driver_action, make_env
+
+    plain, wrapped = make_env("car_following", seed=5), make_env("car_following", seed=5, driver_action="pure_pursuit")
+    try:
+        a = plain.rollout(40, policy=ObservationDriverPolicy("pure_pursuit"))
+        b = wrapped.rollout(40, policy=copy_driver_action)
+    finally:
+        plain.close()
+        wrapped.close()
+    assert torch.equal(a["action"], b["action"]) and torch.equal(a["next", "reward"], b["next", "reward"])
 
 
 def test_reset_with_a_seed_equals_a_fresh_environment():

@@ -251,18 +251,67 @@ class ObservationDriverPolicy:
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         from types import SimpleNamespace
 
-        flat = tensordict.reshape(-1)
-        if len(flat) != len(self.drivers):
-            raise ValueError(f"policy built for {len(self.drivers)} environments got a batch of {len(flat)}")
-        init = flat.get("is_init", None)
+        n = tensordict.batch_size.numel()
+        if n != len(self.drivers):
+            raise ValueError(f"policy built for {len(self.drivers)} environments got a batch of {n}")
+        # the entries as (n, ...) arrays: a reshape of each, not of the tensordict (which costs as much as
+        # the driver itself)
+        bd = tensordict.batch_dims
+        obs_all = {k: tensordict.get(k).reshape(n, *tensordict.get(k).shape[bd:]).numpy() for k in self.keys}
+        init = tensordict.get("is_init", None)
+        if init is not None:
+            init = init.reshape(n).numpy()
         actions = []
         for i, drv in enumerate(self.drivers):
-            if init is not None and bool(init[i]):
+            if init is not None and init[i]:
                 drv.reset(None)
-            obs = {k: flat[k][i].numpy() for k in self.keys}
+            obs = {k: v[i] for k, v in obs_all.items()}
             actions.append(np.asarray(drv.act(SimpleNamespace(observation=obs)), dtype=np.float32))
         tensordict.set("action", torch.from_numpy(np.stack(actions)).reshape(*tensordict.batch_size, 3))
         return tensordict
+
+
+def _driver_action_transform_class():
+    from torchrl.envs import Transform
+
+    class DriverAction(Transform):
+        """An observation-only driver's action written beside the observations as ``driver_action``,
+        computed inside the environment's process (a ``ParallelEnv`` worker, where the simulator runs):
+        a policy that copies it (:func:`copy_driver_action`) costs the parent nothing, as a batched
+        network's forward pass costs it little, where a per-environment Python driver in the parent
+        (:class:`ObservationDriverPolicy`, ~1 ms a frame) is serial work between every two steps. The
+        driver's state resets with every episode."""
+
+        def __init__(self, driver_name: str, observation_keys: tuple[str, ...] = (
+                "ego_state", "route_ahead", "stop_line_ahead", "actors")):
+            from agents.drivers import make_driver
+
+            super().__init__(in_keys=list(observation_keys), out_keys=["driver_action"])
+            self.driver = make_driver(driver_name)
+
+        def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+            from types import SimpleNamespace
+
+            obs = {k: next_tensordict.get(k).numpy() for k in self.in_keys}
+            action = np.asarray(self.driver.act(SimpleNamespace(observation=obs)), dtype=np.float32)
+            next_tensordict.set("driver_action", torch.from_numpy(action))
+            return next_tensordict
+
+        def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+            self.driver.reset(None)
+            return self._call(tensordict_reset)
+
+        def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+            observation_spec["driver_action"] = action_spec()
+            return observation_spec
+
+    return DriverAction
+
+
+def copy_driver_action(tensordict: TensorDictBase) -> TensorDictBase:
+    """The policy of an environment made with ``make_env(..., driver_action=NAME)``: its driver's action."""
+    tensordict.set("action", tensordict.get("driver_action").clone())
+    return tensordict
 
 
 def _yielding_parallel_env_class():
@@ -309,10 +358,18 @@ def parallel_env(workers: int, **env_kwargs: Any):
     return cls(workers, make_env, create_env_kwargs=env_kwargs, mp_start_method="fork")
 
 
-def make_env(task: str = "bus_route", seed: int = 0, **kwargs: Any) -> UnicveEnv:
-    """``UnicveEnv`` with ``torch.set_num_threads(1)`` (one simulator per core: threads only contend)."""
+def make_env(task: str = "bus_route", seed: int = 0, driver_action: str | None = None, **kwargs: Any):
+    """``UnicveEnv`` with ``torch.set_num_threads(1)`` (one simulator per core: threads only contend);
+    ``driver_action``: an observation-only driver (``pure_pursuit``) whose action the environment adds as
+    ``driver_action`` (a ``TransformedEnv``; see ``DriverAction``)."""
     torch.set_num_threads(1)
-    return UnicveEnv(task, seed=seed, **kwargs)
+    env = UnicveEnv(task, seed=seed, **kwargs)
+    if driver_action is None:
+        return env
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(env, _driver_action_transform_class()(driver_action))
 
 
-__all__ = ["DriverPolicy", "EpisodeConfig", "ObservationDriverPolicy", "UnicveEnv", "make_env", "parallel_env"]
+__all__ = ["DriverPolicy", "EpisodeConfig", "ObservationDriverPolicy", "UnicveEnv", "copy_driver_action", "make_env",
+           "parallel_env"]

@@ -101,72 +101,70 @@ def aggregate(per_model: list[dict]) -> dict:
             for s in per_model[0]}
 
 
+def timing_batch(ds: Dataset, wcfg: WindowConfig, batch: int = 64, all_present: bool = False) -> dict:
+    """``batch`` scenes whose windows are spread evenly over ``ds`` (what :func:`inference_time` times);
+    ``all_present`` marks every slot present (the worst case, what a dense 8-agent scene costs)."""
+    rows = window_starts(ds.transitions, 1)
+    if len(rows) == 0:
+        raise ValueError("the dataset has no complete window to time on")
+    b = gather_windows(ds.transitions, ds.map, rows[torch.linspace(0, len(rows) - 1, batch).long()], wcfg)
+    if all_present:
+        b["valid"] = torch.ones_like(b["valid"])
+    return b
+
+
+def time_predict(models: dict[str, torch.nn.Module], batches: dict[str, dict], repeats: int = 50,
+                 use_plan: bool = True) -> dict:
+    """Median wall and thread time (ms) of each model's ``predict`` on its batch, interleaved call by call
+    on one thread, so that a shared machine's load falls on all of them alike; the first calls (a
+    compiled model's compilation among them) are left out."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        wall: dict[str, list[float]] = {n: [] for n in models}
+        cpu: dict[str, list[float]] = {n: [] for n in models}
+        with torch.inference_mode():
+            for n, m in models.items():
+                for _ in range(5):
+                    m.predict(batches[n], use_plan)
+            for _ in range(repeats):
+                for n, m in models.items():
+                    t, c = time.perf_counter(), time.thread_time()
+                    m.predict(batches[n], use_plan)
+                    wall[n].append(time.perf_counter() - t)
+                    cpu[n].append(time.thread_time() - c)  # excludes time this thread waited for a shared core
+    finally:
+        torch.set_num_threads(threads)
+    return {n: {"median_ms": 1e3 * float(np.median(wall[n])), "p10_ms": 1e3 * float(np.percentile(wall[n], 10)),
+                "p90_ms": 1e3 * float(np.percentile(wall[n], 90)),
+                "median_thread_ms": 1e3 * float(np.median(cpu[n]))} for n in models}
+
+
 def inference_time(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, batch: int = 64, repeats: int = 50,
                    use_plan: bool = True, all_present: bool = False) -> dict:
     """Median wall and thread time of ``model.predict`` on ``batch`` scenes on one thread (what the critic
     calls), the scenes' windows spread evenly over ``ds``. The model's cost grows with the agents present
-    (its per-agent layers run on those only): ``present_agents`` is their mean a scene, and
-    ``all_present`` marks every slot present (the worst case, what a dense 8-agent scene costs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        rows = window_starts(ds.transitions, 1)
-        if len(rows) == 0:
-            raise ValueError("the dataset has no complete window to time on")
-        b = gather_windows(ds.transitions, ds.map, rows[torch.linspace(0, len(rows) - 1, batch).long()], wcfg)
-        if all_present:
-            b["valid"] = torch.ones_like(b["valid"])
-        ts, cpu = [], []
-        with torch.inference_mode():
-            for _ in range(5):
-                model.predict(b, use_plan)
-            for _ in range(repeats):
-                t, c = time.perf_counter(), time.thread_time()
-                model.predict(b, use_plan)
-                ts.append(time.perf_counter() - t)
-                cpu.append(time.thread_time() - c)  # excludes time this thread waited for a shared core
-    finally:
-        torch.set_num_threads(threads)
+    (its per-agent layers run on those only): ``present_agents`` is their mean a scene (see
+    :func:`timing_batch` for ``all_present``)."""
+    b = timing_batch(ds, wcfg, batch, all_present)
     return {"batch": batch, "modes": int(model.config.modes), "agents": wcfg.agents, "map_tokens": wcfg.map_tokens,
             "present_agents": float(b["valid"].float().sum(1).mean()),
-            "median_ms": 1000 * float(np.median(ts)), "median_thread_ms": 1000 * float(np.median(cpu)),
-            "p90_ms": 1000 * float(np.percentile(ts, 90)),
+            **time_predict({"model": model}, {"model": b}, repeats, use_plan)["model"],
             "parameters": int(sum(p.numel() for p in model.parameters()))}
 
 
 def compare_speed(checkpoints: Sequence[str | os.PathLike], ds: Dataset, batch: int = 64, repeats: int = 200) -> dict:
-    """``predict`` times of several checkpoints on the same batch, interleaved call by call on one thread,
-    so that a shared machine's load falls on all of them alike (median and 10th percentile, ms)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        stems = [Path(c).stem for c in checkpoints]
-        names = [f"{Path(c).parent.name}/{Path(c).stem}" if stems.count(Path(c).stem) > 1 else Path(c).stem
-                 for c in checkpoints]  # same file names from different runs stay apart
-        if len(set(names)) < len(names):
-            raise ValueError(f"the same checkpoint is given twice: {[str(c) for c in checkpoints]}")
-        loaded = [(n, *load_checkpoint(c)) for n, c in zip(names, checkpoints)]
-        rows = window_starts(ds.transitions, 1)
-        rows = rows[torch.linspace(0, len(rows) - 1, batch).long()]
-        wall: dict[str, list[float]] = {n: [] for n, _, _ in loaded}
-        cpu: dict[str, list[float]] = {n: [] for n, _, _ in loaded}
-        batches = {n: gather_windows(ds.transitions, ds.map, rows, WindowConfig(**ck["window_config"])) for n, _, ck in loaded}
-        with torch.inference_mode():
-            for n, m, _ in loaded:
-                for _ in range(10):
-                    m.predict(batches[n], True)
-            for _ in range(repeats):
-                for n, m, _ in loaded:
-                    t, c = time.perf_counter(), time.thread_time()
-                    m.predict(batches[n], True)
-                    wall[n].append(time.perf_counter() - t)
-                    cpu[n].append(time.thread_time() - c)
-    finally:
-        torch.set_num_threads(threads)
+    """``predict`` times of several checkpoints on the same scenes, interleaved (:func:`time_predict`)."""
+    stems = [Path(c).stem for c in checkpoints]
+    names = [f"{Path(c).parent.name}/{Path(c).stem}" if stems.count(Path(c).stem) > 1 else Path(c).stem
+             for c in checkpoints]  # same file names from different runs stay apart
+    if len(set(names)) < len(names):
+        raise ValueError(f"the same checkpoint is given twice: {[str(c) for c in checkpoints]}")
+    loaded = {n: load_checkpoint(c) for n, c in zip(names, checkpoints)}
+    batches = {n: timing_batch(ds, WindowConfig(**ck["window_config"]), batch) for n, (_, ck) in loaded.items()}
+    times = time_predict({n: m for n, (m, _) in loaded.items()}, batches, repeats)
     return {n: {"parameters": int(sum(p.numel() for p in m.parameters())), "model_config": ck["model_config"],
-                "median_ms": 1e3 * float(np.median(wall[n])), "p10_ms": 1e3 * float(np.percentile(wall[n], 10)),
-                "median_thread_ms": 1e3 * float(np.median(cpu[n])), "batch": batch, "modes": int(m.config.modes)}
-            for n, m, ck in loaded}
+                **times[n], "batch": batch, "modes": int(m.config.modes)} for n, (m, ck) in loaded.items()}
 
 
 def plan_sensitivity(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, stride: int = 2,
