@@ -18,9 +18,8 @@ e.g. to record demonstrations or to rank drivers by return.
 
 from __future__ import annotations
 
-from typing import Any
-
 import time
+from typing import Any
 
 import numpy as np
 import torch

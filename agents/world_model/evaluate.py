@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -75,7 +75,7 @@ def evaluate(models: Sequence[tuple[str, torch.nn.Module, dict]], ds: Dataset, s
                 loc, scale, logits = as_mixture(b, batch, scales[b])
                 for s in ("all", "others"):
                     acc[(b, s)].add(loc, scale, logits, batch["fut"], _mask_for(batch, s), g)
-    out: dict = {"windows": int(len(rows)), "stride": stride, "tasks": sorted(set(groups.tolist())),
+    out: dict = {"windows": len(rows), "stride": stride, "tasks": sorted(set(groups.tolist())),
                  "models": {}, "baselines": {}}
     for (name, s), a in acc.items():
         target = out["baselines"] if name in BASELINES else out["models"]
@@ -195,8 +195,8 @@ def plan_sensitivity(model: torch.nn.Module, ds: Dataset, wcfg: WindowConfig, st
             gap_follow.append((end_r[..., 0] - end_s[..., 0])[follow])
     a, f, g = torch.cat(shift_all), torch.cat(shift_follow), torch.cat(gap_follow)
     return {"windows_bus_moving": int(sum(len(x) for x in shift_all) > 0 and len(rows)),
-            "others": int(len(a)), "mean_shift_m": float(a.mean()) if len(a) else None,
-            "followers": int(len(f)), "follower_mean_shift_m": float(f.mean()) if len(f) else None,
+            "others": len(a), "mean_shift_m": float(a.mean()) if len(a) else None,
+            "followers": len(f), "follower_mean_shift_m": float(f.mean()) if len(f) else None,
             "follower_mean_forward_shift_m": float(g.mean()) if len(g) else None}
 
 
