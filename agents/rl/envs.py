@@ -234,22 +234,30 @@ class DriverPolicy:
         return tensordict
 
 
+#: what an observation-only driver (``pure_pursuit``) reads
+DRIVER_OBSERVATIONS = ("ego_state", "route_ahead", "stop_line_ahead", "actors")
+
+
+def observation_driver_action(driver, obs: dict[str, np.ndarray]) -> np.ndarray:
+    """An observation-only driver's action (float32) on one environment's observations."""
+    from types import SimpleNamespace
+
+    return np.asarray(driver.act(SimpleNamespace(observation=obs)), dtype=np.float32)
+
+
 class ObservationDriverPolicy:
     """Observation-only drivers (``pure_pursuit``) as a policy over a batch of environments: one driver
     per batch element reads that element's observations, so it runs in ``ParallelEnv`` collectors too.
     A driver's own state (an integrator) is kept per element and reset where ``("is_init")`` or a reset
     of the batch shows a new episode (without an ``InitTracker`` it carries over: fine for throughput)."""
 
-    def __init__(self, driver_name: str, batch: int = 1, observation_keys: tuple[str, ...] = (
-            "ego_state", "route_ahead", "stop_line_ahead", "actors")):
+    def __init__(self, driver_name: str, batch: int = 1, observation_keys: tuple[str, ...] = DRIVER_OBSERVATIONS):
         from agents.drivers import make_driver
 
         self.drivers = [make_driver(driver_name) for _ in range(batch)]
         self.keys = observation_keys
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        from types import SimpleNamespace
-
         n = tensordict.batch_size.numel()
         if n != len(self.drivers):
             raise ValueError(f"policy built for {len(self.drivers)} environments got a batch of {n}")
@@ -264,8 +272,7 @@ class ObservationDriverPolicy:
         for i, drv in enumerate(self.drivers):
             if init is not None and init[i]:
                 drv.reset(None)
-            obs = {k: v[i] for k, v in obs_all.items()}
-            actions.append(np.asarray(drv.act(SimpleNamespace(observation=obs)), dtype=np.float32))
+            actions.append(observation_driver_action(drv, {k: v[i] for k, v in obs_all.items()}))
         tensordict.set("action", torch.from_numpy(np.stack(actions)).reshape(*tensordict.batch_size, 3))
         return tensordict
 
@@ -281,19 +288,15 @@ def _driver_action_transform_class():
         (:class:`ObservationDriverPolicy`, ~1 ms a frame) is serial work between every two steps. The
         driver's state resets with every episode."""
 
-        def __init__(self, driver_name: str, observation_keys: tuple[str, ...] = (
-                "ego_state", "route_ahead", "stop_line_ahead", "actors")):
+        def __init__(self, driver_name: str, observation_keys: tuple[str, ...] = DRIVER_OBSERVATIONS):
             from agents.drivers import make_driver
 
             super().__init__(in_keys=list(observation_keys), out_keys=["driver_action"])
             self.driver = make_driver(driver_name)
 
         def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-            from types import SimpleNamespace
-
             obs = {k: next_tensordict.get(k).numpy() for k in self.in_keys}
-            action = np.asarray(self.driver.act(SimpleNamespace(observation=obs)), dtype=np.float32)
-            next_tensordict.set("driver_action", torch.from_numpy(action))
+            next_tensordict.set("driver_action", torch.from_numpy(observation_driver_action(self.driver, obs)))
             return next_tensordict
 
         def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
