@@ -18,7 +18,10 @@ say; so the rows cover what a training run of that length sees, not a chosen str
 * ``driver in the env(s)``: the same pair of rows with the driver computed inside each environment's
   process (``make_env(driver_action="pure_pursuit")``, the policy copies its action): the parent's serial
   work between two steps is then the collector's own, as with a batched policy network, where the rows
-  above pay ~1 ms of Python driver a frame in the parent, serially, for every environment.
+  above pay ~1 ms of Python driver a frame in the parent, serially, for every environment;
+* ``MultiAsyncCollector, 2 workers``: two one-environment collectors in their own processes, torchrl's
+  asynchronous collection: neither waits for the other between steps (in a ``ParallelEnv`` every step
+  waits for the slower worker).
 
 Runs unpinned (two workers need two cores); on a shared machine the ratios are the robust numbers.
 """
@@ -101,6 +104,35 @@ def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
     return {"frames": got, "wall_s": dt, "frames_per_s": got / dt, "workers": workers}
 
 
+def _async_collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
+                          workers: int) -> dict[str, Any]:
+    """``workers`` one-environment collectors in their own processes (torchrl's ``MultiAsyncCollector``,
+    the driver in each environment): no worker waits for another between steps. Timed from the arrival
+    of the batch after every worker's first to the last; the partial batches before that clock and at
+    its end about cancel in steady state."""
+    import functools
+
+    from torchrl.collectors import MultiAsyncCollector
+
+    from agents.rl.envs import copy_driver_action, make_env
+
+    batch = 200
+    fn = functools.partial(make_env, task=task, sensors=sensors, driver_action="pure_pursuit")
+    collector = MultiAsyncCollector([fn] * workers, policy=copy_driver_action, frames_per_batch=batch,
+                                    total_frames=frames + workers * batch)
+    collector.set_seed(seed)
+    it = iter(collector)
+    for _ in range(workers):  # warm-up: every worker's start-up and first reset
+        next(it)
+    t0 = time.perf_counter()
+    got = 0
+    for td in it:
+        got += td.numel()
+    dt = time.perf_counter() - t0
+    collector.shutdown()
+    return {"frames": got, "wall_s": dt, "frames_per_s": got / dt, "workers": workers}
+
+
 def interleaved(rows: dict[str, Any], rounds: int) -> list[dict[str, Any]]:
     """Each row's measurement ``rounds`` times, the rows taking turns (A, B, ..., A, B, ...), so that a
     drift of the machine's speed (30 % within minutes here) falls on all of them alike; a row's rate is
@@ -150,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         "Collector, 1 env, driver in the env": lambda: _collector_rate(a.task, f, sd, state, 1, driver_in_env=True),
         "Collector, ParallelEnv(2), driver in the envs": lambda: _collector_rate(a.task, f, sd, state, 2,
                                                                                 driver_in_env=True),
+        "MultiAsyncCollector, 2 workers, driver in the envs": lambda: _async_collector_rate(a.task, f, sd, state, 2),
     }, a.rounds)
     rows += interleaved({
         "dm_env, interaction profiles on": lambda: _dm_env_rate(a.task, f, sd, state),
@@ -164,16 +197,19 @@ def main(argv: list[str] | None = None) -> int:
     speedup = by["Collector, ParallelEnv(2)"] / by["Collector, 1 env"]
     speedup_bev = by["Collector, ParallelEnv(2), BEV"] / by["Collector, 1 env, BEV"]
     speedup_env = by["Collector, ParallelEnv(2), driver in the envs"] / by["Collector, 1 env, driver in the env"]
+    speedup_async = by["MultiAsyncCollector, 2 workers, driver in the envs"] / by["Collector, 1 env, driver in the env"]
     profiles_ms = 1e3 * (1 / by["dm_env, interaction profiles on"] - 1 / by["dm_env (no torchrl, no reward)"])
     reference_ms = 1e3 * (1 / by["torchrl rollout, full reward"] - 1 / by["torchrl rollout, reward w/o reference"])
     targets = [target("torchrl wrapper + reward over dm_env (fraction)", overhead, "<=", 0.10),
                target("ParallelEnv(2) over one env, state, driver in the parent (x)", speedup, ">=", 1.7),
                target("ParallelEnv(2) over one env, state, driver in the envs (x)", speedup_env, ">=", 1.7),
+               target("two envs in MultiAsyncCollector over one env, state (x)", speedup_async, ">=", 1.7),
                target("ParallelEnv(2) over one env, BEV (x)", speedup_bev, ">=", 1.7)]
     out = {"machine": machine_info(), "task": a.task, "frames": frames, "seed": a.seed,
            "rounds": a.rounds, "load_average": list(os.getloadavg()), "rows": rows,
            "derived": {"wrapper_overhead_fraction": overhead, "parallel_speedup_state": speedup,
                        "parallel_speedup_state_driver_in_envs": speedup_env,
+                       "async_speedup_state": speedup_async,
                        "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms,
                        "interaction_profiles_ms_per_frame": profiles_ms},
            "targets": targets}

@@ -347,3 +347,16 @@ def test_learning_experiments_name_the_demo_ratio_and_refuse_other_settings_resu
     out = {"task": "car_following", "expert_frames": 10, "warm_start_frames": 5, "own_frames": 5,
            "test_seeds": [1, 2], "summary": [], "demo_ratio": 0.5}
     assert "Expert replay: 0.5 of every SAC and UniCVE update batch" in markdown(out)
+
+
+def test_async_backend_collects_with_two_processes_and_learns(tmp_path):
+    """``--backend async``: two one-environment collectors in their own processes feed the learner."""
+    from agents.scripts.train import train
+
+    cfg = TrainConfig(algo="sac", seed=4, workers=2, backend="async", **SMALL)
+    res = train(cfg, tmp_path / "run", progress=False)
+    assert res["frames"] == 240 and res["updates"] > 0
+    assert res["collection"]["backend"] == "async" and res["collection"]["worker_frames"] is None
+    losses = [float(line.split(",")[1]) for f in (tmp_path / "run" / "log").rglob("*loss_qvalue*.csv")
+              for line in f.read_text().splitlines()]
+    assert losses and np.all(np.isfinite(losses))

@@ -13,9 +13,12 @@ from agents.rl.modules import NetworkConfig
 from unicve_sim.validation import check_fields
 
 ALGOS = ("unicve", "sac", "bc")
-#: where frames are collected: ``local`` (one environment, or ``ParallelEnv(workers)`` on this machine) or
-#: ``ray`` (``workers`` remote collectors through torchrl's Ray collector; agents.scripts.ray_backend)
-BACKENDS = ("local", "ray")
+#: where frames are collected: ``local`` (one environment, or ``ParallelEnv(workers)`` on this machine),
+#: ``async`` (``workers`` one-environment collectors in their own processes, torchrl's
+#: ``MultiAsyncCollector``: no environment waits for another between steps, at the price of a frame
+#: order that depends on timing, so a run is not bit-reproducible) or ``ray`` (``workers`` remote
+#: collectors through torchrl's Ray collector; agents.scripts.ray_backend)
+BACKENDS = ("local", "async", "ray")
 #: seeds the training environments draw from start at seed x TRAIN_SEED_STRIDE; validation and test
 #: seeds lie far above every training seed, so no evaluation episode was ever trained on
 TRAIN_SEED_STRIDE = 10_000

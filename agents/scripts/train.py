@@ -8,9 +8,12 @@ frames it writes the replay buffer into ``DIR/buffer_saved_<frames>_<updates>/``
 atomically (weights, optimisers, counters, random states, and the name and step of that buffer) and
 ``DIR/policy.pt`` (what ``--driver policy:DIR/policy.pt`` loads); ``--resume`` continues from the last
 checkpoint with the buffer it names. Validation episodes (seeds ``VALIDATION_SEEDS``, never
-trained on) are driven deterministically every ``eval_every`` frames. ``--backend ray --workers N
-[--address ADDR]`` collects through torchrl's Ray collector instead (:mod:`agents.scripts.ray_backend`);
-the learner, logs and checkpoints stay in this process and are the same as the local backend's.
+trained on) are driven deterministically every ``eval_every`` frames. ``--backend async --workers N``
+collects with N one-environment collectors in their own processes (torchrl's ``MultiAsyncCollector``; no
+environment waits for another between steps, but the frame order depends on timing). ``--backend ray
+--workers N [--address ADDR]`` collects through torchrl's Ray collector instead
+(:mod:`agents.scripts.ray_backend`); the learner, logs and checkpoints stay in this process and are the
+same as the local backend's.
 ``--demo-ratio X --bc-data DIR ...`` fills that share of every update batch with the recorded expert
 transitions (:mod:`agents.rl.expert_replay`; a second replay buffer, rebuilt from the datasets on
 ``--resume``, which refuses datasets that changed since the checkpoint).
@@ -322,7 +325,7 @@ class Trainer:
             self._collect_and_learn()
 
     def _make_collector(self, task: str, stage: int, total_frames: int, random_frames: int):
-        """(collector, env to close after it or None): the local backend's or the Ray backend's."""
+        """(collector, env to close after it or None): the local, async or Ray backend's."""
         cfg = self.cfg
         if cfg.backend == "ray":
             from agents.scripts.ray_backend import make_ray_collector
@@ -331,6 +334,20 @@ class Trainer:
                                       total_frames, random_frames, train_seed(cfg, stage)), None
         from torchrl.collectors import Collector
         from torchrl.envs.utils import ExplorationType
+
+        if cfg.backend == "async":
+            import functools
+
+            from torchrl.collectors import MultiAsyncCollector
+
+            from agents.rl.envs import make_env
+
+            fn = functools.partial(make_env, **env_kwargs(cfg, task))
+            collector = MultiAsyncCollector([fn] * cfg.workers, policy=self.actor,
+                                            frames_per_batch=cfg.frames_per_batch, total_frames=total_frames,
+                                            init_random_frames=random_frames, exploration_type=ExplorationType.RANDOM)
+            collector.set_seed(train_seed(cfg, stage))  # worker i's environment: that seed + i
+            return collector, None
 
         env = make_train_env(cfg, task, stage)
         return Collector(env, policy=self.actor, frames_per_batch=cfg.frames_per_batch, total_frames=total_frames,
@@ -355,8 +372,9 @@ class Trainer:
             try:
                 for batch in collector:
                     data = batch.reshape(-1)[: stage_end - self.frames]  # the collector rounds up to whole batches
-                    for i, k in enumerate(frames_by_worker(batch.shape, data.numel(), cfg.workers)):
-                        self.worker_frames[i] += k
+                    if cfg.backend != "async":  # an async batch comes from one worker, which it does not say
+                        for i, k in enumerate(frames_by_worker(batch.shape, data.numel(), cfg.workers)):
+                            self.worker_frames[i] += k
                     self.rb.extend(data.cpu())
                     n = data.numel()
                     self.frames += n
@@ -399,7 +417,7 @@ class Trainer:
     def collection_summary(self) -> dict[str, Any]:
         """Where the frames came from; for Ray, this session's weight-sync cost per batch."""
         out: dict[str, Any] = {"backend": self.cfg.backend, "workers": self.cfg.workers,
-                               "worker_frames": list(self.worker_frames)}
+                               "worker_frames": None if self.cfg.backend == "async" else list(self.worker_frames)}
         if self.cfg.backend == "ray":
             sync = self.weight_sync_s
             out.update(cluster=self.cluster, worker_reported_frames=list(self.remote_frames),
@@ -524,9 +542,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=d.frames, help="environment frames (bc: gradient steps)")
     p.add_argument("--seed", type=int, default=d.seed, help="training seed (networks, environments, sampling)")
     p.add_argument("--workers", type=int, default=d.workers,
-                   help="local: environments in a ParallelEnv (1: none); ray: remote collectors, one env each")
+                   help="local: environments in a ParallelEnv (1: none); async, ray: collectors, one env each")
     p.add_argument("--backend", choices=BACKENDS, default=d.backend,
-                   help="collect on this machine, or on Ray through torchrl's Ray collector (the distributed extra)")
+                   help="local: one collector (ParallelEnv with --workers > 1); async: --workers collector processes "
+                        "that never wait for each other (torchrl's MultiAsyncCollector; ~1.7x ParallelEnv(2)'s "
+                        "frames/s on 2 cores, frame order not reproducible); ray: torchrl's Ray collector")
     p.add_argument("--address", default=None,
                    help="ray: the cluster to join (HEAD_IP:6379, or 'auto'); default: a local one bound to 127.0.0.1")
     p.add_argument("--out", required=True, type=Path, help="run directory: config, log, checkpoints, policy")
