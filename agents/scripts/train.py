@@ -339,13 +339,17 @@ class Trainer:
             import functools
 
             from torchrl.collectors import MultiAsyncCollector
+            from torchrl.weight_update import SharedMemWeightSyncScheme
 
             from agents.rl.envs import make_env
 
             fn = functools.partial(make_env, **env_kwargs(cfg, task))
+            # atomic: each worker acts with a private copy of the actor, replaced whole at every
+            # update_policy_weights_(), never with weights an optimiser step is halfway through
             collector = MultiAsyncCollector([fn] * cfg.workers, policy=self.actor,
                                             frames_per_batch=cfg.frames_per_batch, total_frames=total_frames,
-                                            init_random_frames=random_frames, exploration_type=ExplorationType.RANDOM)
+                                            init_random_frames=random_frames, exploration_type=ExplorationType.RANDOM,
+                                            weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
             collector.set_seed(train_seed(cfg, stage))  # worker i's environment: that seed + i
             return collector, None
 
