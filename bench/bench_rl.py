@@ -91,17 +91,10 @@ def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
     batch = 200
     policy = copy_driver_action if driver_in_env else ObservationDriverPolicy("pure_pursuit", workers)
     collector = Collector(env, policy=policy, frames_per_batch=batch, total_frames=frames + batch)
-    it = iter(collector)
-    next(it)  # warm-up batch: worker start-up and the first reset
-    t0 = time.perf_counter()
-    got = 0
-    for td in it:
-        got += td.numel()
-    dt = time.perf_counter() - t0
-    collector.shutdown()
+    res = _timed_batches(collector, warmup=1, workers=workers)
     if not env.is_closed:
         env.close()
-    return {"frames": got, "wall_s": dt, "frames_per_s": got / dt, "workers": workers}
+    return res
 
 
 def _async_collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...],
@@ -121,8 +114,14 @@ def _async_collector_rate(task: str, frames: int, seed: int, sensors: tuple[str,
     collector = MultiAsyncCollector([fn] * workers, policy=copy_driver_action, frames_per_batch=batch,
                                     total_frames=frames + workers * batch)
     collector.set_seed(seed)
+    return _timed_batches(collector, warmup=workers, workers=workers)  # every worker's first batch untimed
+
+
+def _timed_batches(collector, warmup: int, workers: int) -> dict[str, Any]:
+    """Frames/s of a collector's batches after ``warmup`` untimed ones (worker start-up, first resets);
+    shuts the collector down."""
     it = iter(collector)
-    for _ in range(workers):  # warm-up: every worker's start-up and first reset
+    for _ in range(warmup):
         next(it)
     t0 = time.perf_counter()
     got = 0
