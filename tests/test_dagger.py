@@ -101,7 +101,8 @@ def test_cli_exposes_executor(tmp_path, capsys):
 
 @pytest.mark.parametrize("kwargs, name", [({"beta0": 1.5}, "beta0"), ({"beta_decay": -1.0}, "beta_decay"),
                                           ({"iterations": -1}, "iterations"), ({"val_episodes": 6}, "val_episodes"),
-                                          ({"task": "no_such_task"}, "no_such_task"), ({"seeds": 0}, "seeds")])
+                                          ({"task": "no_such_task"}, "no_such_task"), ({"seeds": 0}, "seeds"),
+                                          ({"intention_obs": "psychic"}, "psychic"), ({"stall_s": -1.0}, "stall_s")])
 def test_bad_dagger_config_names_the_value(kwargs, name):
     from agents.scripts.dagger import DaggerConfig
 
@@ -116,7 +117,7 @@ def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     out, docs = tmp_path / "out", tmp_path / "docs"
     argv = ["--task", ShortDrive.name, "--out", str(out), "--docs", str(docs), "--iterations", "1",
             "--episodes-per-iter", "1", "--expert-episodes", "1", "--bc-steps", "150", "--val-episodes", "1",
-            "--test-episodes", "1", "--max-episode-steps", "60"]
+            "--test-episodes", "1", "--max-episode-steps", "60", "--intention-obs", "ground_truth"]
     assert dagger.main(argv) == 0
     res = json.loads((docs / "results.json").read_text())
     assert (docs / "results.md").read_text().startswith(f"# DAgger on `{ShortDrive.name}`")
@@ -128,6 +129,14 @@ def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     dag = json.loads((out / "seed0" / "iter1" / "data" / "manifest.json").read_text())
     assert dag["executor"]["spec"] == f"policy:{out / 'seed0' / 'iter0' / 'bc' / 'policy.pt'}"
     assert dag["expert_prob"] == 0.5 and dag["episode_seeds"] == [dagger.DAGGER_SEED]
+    assert expert["intention"] == dag["intention"] == "ground_truth" and dag["stall_s"] == 30.0
+    clone = out / "seed0" / "iter0" / "bc" / "policy.pt"
+    # the recorder hands its intention estimate to the executor: the same actions as the executor's own
+    shared, _, _ = collect(CollectConfig(ShortDrive.name, episodes=1, seed=9, max_steps=20, executor=f"policy:{clone}",
+                                         intention="ground_truth", reward=False), progress=False)
+    own, _, _ = collect(CollectConfig(ShortDrive.name, episodes=1, seed=9, max_steps=20, executor=f"policy:{clone}",
+                                      reward=False), progress=False)
+    assert torch.equal(shared["action"], own["action"])
     # charged: every recorded frame so far; trained on: the completed expert episodes + every DAgger frame
     assert rows[0]["frames"] == expert["transitions"] == res["expert_frames"]
     assert rows[1]["frames"] == rows[0]["frames"] + dag["transitions"]
@@ -147,3 +156,46 @@ def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert again["curves"] == res["curves"] and again["evaluations"] == res["evaluations"]
     with pytest.raises(ValueError, match="bc_steps"):
         dagger.main([("151" if prev == "--bc-steps" else a) for prev, a in zip(["", *argv], argv)])
+
+
+class StandStill:
+    """Holds the brake: the executor a stuck clone is."""
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, timestep) -> np.ndarray:
+        return np.array([0.0, 1.0, 0.0])
+
+
+def test_collection_ends_a_stalled_episode_and_records_intentions():
+    from agents.drivers.base import register_driver
+
+    register_driver("test_stand_still", __name__, "StandStill")
+    cfg = CollectConfig(ShortDrive.name, episodes=1, seed=6, max_steps=200, executor="test_stand_still",
+                        stall_s=3.0, intention="ground_truth", reward=False)
+    td, _, m = collect(cfg, progress=False)
+    ep = m["per_episode"][0]
+    assert ep["status"] == "stalled" and ep["steps"] < 200  # ended by the stall rule, not the step cap
+    assert bool(td["truncated"][-1]) and not bool(td["terminated"][-1])
+    assert m["stall_s"] == 3.0 and m["intention"] == "ground_truth"
+    assert td["observation", "pedestrian_intent"].shape == (len(td), 4, 5)  # nobody on this road: all zero
+    assert float(td["observation", "pedestrian_intent"].abs().sum()) == 0.0
+
+
+@pytest.mark.parametrize("kwargs, name", [({"intention": "psychic"}, "intention"), ({"stall_s": 0.0}, "stall_s"),
+                                          ({"stall_s": float("inf")}, "stall_s")])
+def test_bad_intention_and_stall_settings_name_themselves(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        CollectConfig(ShortDrive.name, **kwargs)
+
+
+def test_datasets_with_other_columns_do_not_mix(tmp_path):
+    from agents.data.store import DatasetError, load_dataset
+
+    collect(CollectConfig(ShortDrive.name, episodes=1, seed=7, max_steps=3, reward=False), tmp_path / "a",
+            progress=False)
+    collect(CollectConfig(ShortDrive.name, episodes=1, seed=8, max_steps=3, reward=False, intention="ground_truth"),
+            tmp_path / "b", progress=False)
+    with pytest.raises(DatasetError, match="pedestrian_intent"):
+        load_dataset([tmp_path / "a", tmp_path / "b"])

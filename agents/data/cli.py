@@ -18,7 +18,7 @@ def _collect(a: argparse.Namespace) -> int:
     cfg = CollectConfig(task=a.task, driver=a.driver, episodes=a.episodes, seed=a.seed, action_noise=a.action_noise,
                         noise_hold=a.noise_hold, max_steps=a.max_steps, sensors=tuple(a.sensors or ()),
                         map=MapConfig(nearest=a.map_tokens), reward=not a.no_reward, executor=a.executor,
-                        expert_prob=a.expert_prob)
+                        expert_prob=a.expert_prob, intention=a.intention, stall_s=a.stall_s)
     _, _, manifest = collect(cfg, a.out, progress=not a.no_progress, overwrite=a.overwrite)
     print(json.dumps({"out": str(a.out), "task": a.task, "driver": a.driver, "executor": a.executor,
                       "expert_prob": a.expert_prob, "episodes": a.episodes,
@@ -62,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--sensors", nargs="*", help="extra observables to record (e.g. bev)")
     c.add_argument("--map-tokens", type=int, default=64, help="nearest map tokens kept per step (K)")
     c.add_argument("--no-reward", action="store_true", help="do not record the unified reward's terms")
+    c.add_argument("--intention", choices=("recognised", "ground_truth"), default=None,
+                   help="record the pedestrian_intent observation (for policies trained with intentions)")
+    c.add_argument("--stall-s", type=float, default=None,
+                   help="end an episode after the bus has stood this many seconds with no red light ahead")
     c.add_argument("--overwrite", action="store_true")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=_collect)

@@ -14,6 +14,12 @@ the expert's (DAgger, Ross et al. 2011). ``expert_prob`` is DAgger's beta: for e
 of steps the expert's own action is executed instead with this probability, drawn from a seeded stream
 of the episode. Noise, when asked for, is added to whichever action is executed.
 
+``intention`` records the ``pedestrian_intent`` observation a policy trained with intentions reads
+(``recognised``: HGNN-MSTF on the skeleton views; ``ground_truth``: the scripts'), so the data can
+clone such a policy. ``stall_s`` ends an episode (truncated, status ``stalled``) once the bus has stood
+that long with no red light ahead: a stuck executor would otherwise fill the data with one state until
+the route monitor's 180 s blocked rule.
+
 A row is one control step t: the observation and scene the driver acted on, the action, and what the
 step returned (reward terms, ``done``, ``terminated``, ``truncated``).
 """
@@ -56,6 +62,8 @@ class CollectConfig:
     reward: bool = True  # store the unified reward's terms (agents.rl.reward)
     executor: str | None = None  # driver spec whose action is executed; ``driver`` labels expert_action
     expert_prob: float = 0.0  # with an executor: chance a noise_hold chunk executes the driver's action
+    intention: str | None = None  # record observation/pedestrian_intent from this source
+    stall_s: float | None = None  # truncate after this long standing with no red ahead (None: never)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -71,6 +79,13 @@ class CollectConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps!r}")
         if not (np.isfinite(self.expert_prob) and 0.0 <= self.expert_prob <= 1.0):
             raise ValueError(f"expert_prob must be a probability in [0, 1], got {self.expert_prob!r}")
+        from agents.rl.intention import INTENTION_SOURCES
+
+        if self.intention is not None and self.intention not in INTENTION_SOURCES:
+            raise ValueError(f"intention must be None or one of {', '.join(INTENTION_SOURCES)}, "
+                             f"got {self.intention!r}")
+        if self.stall_s is not None and not (np.isfinite(self.stall_s) and self.stall_s > 0):
+            raise ValueError(f"stall_s must be None or a finite number of seconds > 0, got {self.stall_s!r}")
         if self.executor is None:
             if self.expert_prob != 0.0:
                 raise ValueError(f"expert_prob = {self.expert_prob!r} needs an executor (without one the "
@@ -112,6 +127,15 @@ def code_version() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
+class _LatestIntention:
+    """The recorder's intention estimate of the current step, handed to an executor with the same source."""
+
+    latest = None
+
+    def estimate(self, env):
+        return self.latest
+
+
 def _make_reward():
     from agents.rl.reward import TERM_NAMES, RewardConfig, UnifiedReward
 
@@ -134,6 +158,9 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     (transitions, map table, manifest)."""
     import tasks
     from agents.drivers import make_driver
+    from agents.rl.envs import intention_rows
+    from agents.rl.episode import EpisodeConfig, StallClock
+    from agents.rl.intention import make_intention
     from unicve_sim.actions import validate_action
     from unicve_sim.progress import EpisodeProgress
 
@@ -144,6 +171,9 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
     driver = make_driver(config.driver)
     executor = make_driver(config.executor) if config.executor is not None else None
     reward, term_names = _make_reward() if config.reward else (None, ())
+    intent = make_intention(config.intention) if config.intention is not None else None
+    shared = _LatestIntention()
+    stall = StallClock(config.stall_s, EpisodeConfig().stall_signal_m) if config.stall_s is not None else None
     tokens = build_map_tokens(task.network, config.map)
     bus_size = (float(task.bus.spec.length), float(task.bus.spec.width))
     rows: dict[str, list] = {}
@@ -161,6 +191,13 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         executed_own = 0  # steps that executed the executor's action
         if reward is not None:
             reward.reset(env)
+        if intent is not None:
+            intent.reset(env)
+            if getattr(executor, "intention_obs", None) == config.intention:
+                executor.use_intentions_from(shared)  # one HGNN-MSTF pass a step, not two
+        if stall is not None:
+            stall.reset()
+        stalled = False
         steps = 0
         bar = EpisodeProgress(f"{config.task} seed {ep_seed} ({k + 1}/{config.episodes})", disable=not progress,
                               leave=False)
@@ -169,6 +206,9 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
             agents, present = scene_agents(world, bus_size)
             map_index, map_mask = nearest_tokens(tokens, world.ego_pose[:2], config.map)
             obs = {name: np.asarray(v, np.float32).copy() for name, v in ts.observation.items()}
+            if intent is not None:
+                shared.latest = intent.estimate(env)
+                obs["pedestrian_intent"] = intention_rows(task, shared.latest).numpy()
             clean = validate_action(np.asarray(driver.act(ts), np.float64))
             action = clean
             if executor is not None:  # asked every step, so a driver with memory sees the whole episode
@@ -186,6 +226,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
             steps += 1
             terms = reward.step(env, action) if reward is not None else {}
             terminated, truncated = _ended(task, ts, steps, config.max_steps)
+            if stall is not None and not (terminated or truncated) and stall.update(task):
+                truncated = stalled = True
             row = {"agents": agents, "agent_present": present, "map_index": map_index, "map_mask": map_mask,
                    "signal_states": np.asarray(world.signal_states, np.int64), "time": np.float32(world.time),
                    "action": action.astype(np.float32), "expert_action": clean.astype(np.float32),
@@ -201,7 +243,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         bar.close()
         wall = time.perf_counter() - t0
         sim_wall += wall
-        episodes.append({"episode": k, "seed": ep_seed, "steps": steps, "status": task.monitor.status.value,
+        status = "stalled" if stalled else task.monitor.status.value
+        episodes.append({"episode": k, "seed": ep_seed, "steps": steps, "status": status,
                          "route_completion": float(task.monitor.route_completion),
                          **({"executor_steps": executed_own} if executor is not None else {})})
         walls.append(wall)
@@ -216,7 +259,8 @@ def collect(config: CollectConfig, out: str | os.PathLike | None = None, progres
         "task": config.task, "driver": config.driver, "episodes": config.episodes, "seed": config.seed,
         "episode_seeds": [e["seed"] for e in episodes], "action_noise": config.action_noise,
         "noise_hold": config.noise_hold, "executor": driver_provenance(config.executor) if config.executor else None,
-        "expert_prob": float(config.expert_prob), "max_steps": config.max_steps, "sensors": list(config.sensors), "transitions": n,
+        "expert_prob": float(config.expert_prob), "max_steps": config.max_steps,
+        "intention": config.intention, "stall_s": config.stall_s, "sensors": list(config.sensors), "transitions": n,
         "map": asdict(config.map), "map_tokens": tokens.n, "signal_groups": list(tokens.signal_groups),
         "max_agents": MAX_AGENTS, "agent_features": list(AGENT_FEATURES),
         "reward_terms": list(term_names), "code_version": code_version(), "per_episode": episodes,

@@ -142,6 +142,12 @@ def load_dataset(paths: str | os.PathLike | Sequence[str | os.PathLike], in_memo
     groups = {tuple(m["signal_groups"]) for _, _, m in loaded}
     if len(groups) > 1:
         raise DatasetError(f"datasets disagree on the town's signal groups: {sorted(groups)}")
+    keys = [set(tr.keys(include_nested=True, leaves_only=True)) - {"dataset"} for tr, _, _ in loaded]  # set below
+    for p, k in zip(paths[1:], keys[1:]):
+        if k != keys[0]:
+            raise DatasetError(f"{p} records other columns than {paths[0]}: only in {p}: "
+                               f"{sorted(map(str, k - keys[0]))}, only in {paths[0]}: {sorted(map(str, keys[0] - k))} "
+                               f"(record them with the same sensors and intention)")
     trs, mps, offset = [], [], 0
     for i, (tr, mp, _) in enumerate(loaded):
         tr = tr.to_tensordict() if hasattr(tr, "to_tensordict") else tr.clone()

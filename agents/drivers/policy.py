@@ -40,6 +40,14 @@ class PolicyDriver:
             self._intent = make_intention(self.intention_obs)
             self._intent.reset(env)
 
+    def use_intentions_from(self, source) -> None:
+        """Read intentions from ``source`` (anything with ``estimate(env)``) instead of running an own
+        estimator: a recorder that already estimates them each step with the same source shares its
+        estimate (HGNN-MSTF costs about as much as a simulator step). Call after ``reset``."""
+        if self.intention_obs is None:
+            raise ValueError(f"policy {self.path} was trained without intentions: nothing to share")
+        self._intent = source
+
     def observation(self, timestep) -> TensorDict:
         from agents.rl.envs import intention_rows, pool_bev
 

@@ -61,15 +61,37 @@ class EpisodeConfig:
             raise ValueError(f"EpisodeConfig.max_steps must be None or an int >= 1, got {m!r}")
 
 
+class StallClock:
+    """How long the bus has stood (below 0.1 m/s) with no red or amber signal within ``signal_m`` ahead:
+    the wait nobody asked for, shared by the training episodes and the recorder's step cap."""
+
+    def __init__(self, stall_s: float, signal_m: float):
+        self.stall_s = float(stall_s)
+        self.signal_m = float(signal_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self.stalled_s = 0.0
+
+    def update(self, task) -> bool:
+        """Advance by one control step; True once the bus has stalled for ``stall_s``."""
+        w = task.world
+        dist, state = task.next_stop_line(w)
+        held = state in (RED, AMBER) and dist <= self.signal_m
+        self.stalled_s = self.stalled_s + CONTROL_TIMESTEP if (abs(w.ego_speed) < 0.1 and not held) else 0.0
+        return self.stalled_s >= self.stall_s - 1e-9
+
+
 class EpisodeEnd:
     """Decides, after every step, whether the episode ends and how: (terminated, truncated, reason)."""
 
     def __init__(self, config: EpisodeConfig):
         self.config = config
+        self._stall = StallClock(config.stall_s, config.stall_signal_m)
 
     def reset(self, task) -> None:
         self._steps = 0
-        self._stalled_s = 0.0
+        self._stall.reset()
         self._collisions = self._n_collisions(task)
 
     @staticmethod
@@ -89,11 +111,7 @@ class EpisodeEnd:
         if cfg.end_on_collision and hit:
             mon.stop()
             return True, False, "collision"
-        w = task.world
-        dist, state = task.next_stop_line(w)
-        held = state in (RED, AMBER) and dist <= cfg.stall_signal_m
-        self._stalled_s = self._stalled_s + CONTROL_TIMESTEP if (abs(w.ego_speed) < 0.1 and not held) else 0.0
-        if self._stalled_s >= cfg.stall_s - 1e-9:
+        if self._stall.update(task):
             mon.stop()
             return False, True, "stalled"
         if cfg.max_steps is not None and self._steps >= cfg.max_steps:
@@ -183,5 +201,5 @@ class DrivingEpisode:
             self.env = None
 
 
-__all__ = ["TERMINAL_STATUSES", "UNIT_RANGE", "DrivingEpisode", "EpisodeConfig", "EpisodeEnd", "StepResult",
-           "observation_bounds"]
+__all__ = ["TERMINAL_STATUSES", "UNIT_RANGE", "DrivingEpisode", "EpisodeConfig", "EpisodeEnd", "StallClock",
+           "StepResult", "observation_bounds"]

@@ -76,6 +76,8 @@ class DaggerConfig:
     test_bc: bool = False  # also drive iteration 0's clone on the test seeds (the BC baseline, same seeds)
     max_episode_steps: int | None = 4000
     workers: int = 1  # training seeds run at once
+    intention_obs: str | None = None  # the policies read pedestrian_intent from this source (recorded with it)
+    stall_s: float | None = 30.0  # a DAgger episode ends after the bus stood this long with no red ahead
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -93,6 +95,9 @@ class DaggerConfig:
         if self.val_episodes > len(VALIDATION_SEEDS):
             raise ValueError(f"DaggerConfig.val_episodes must be <= {len(VALIDATION_SEEDS)} (the validation "
                              f"seeds), got {self.val_episodes!r}")
+        if self.stall_s is not None and not (math.isfinite(self.stall_s) and self.stall_s > 0):
+            raise ValueError(f"DaggerConfig.stall_s must be None or a finite number of seconds > 0, "
+                             f"got {self.stall_s!r}")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"DaggerConfig.max_episode_steps must be None or >= 1, got {self.max_episode_steps!r}")
         if not self.expert_data and self.expert_episodes < 1:
@@ -104,7 +109,7 @@ class DaggerConfig:
                              f"{TRAIN_SEED_STRIDE - DAGGER_SEED} its seed block holds")
         if (self.seeds - 1) * TRAIN_SEED_STRIDE + DAGGER_SEED + per_seed > VALIDATION_SEEDS[0]:
             raise ValueError(f"DaggerConfig.seeds = {self.seeds!r}: the DAgger seeds would reach the validation seeds")
-        TrainConfig(task=self.task)  # names the task when it is unknown
+        self.bc_config(("<expert data>",), 0)  # names the task or the intention source when it is unknown
 
     def beta(self, iteration: int) -> float:
         """The expert's share of the executed chunks in iteration ``iteration`` >= 1."""
@@ -126,9 +131,12 @@ class DaggerConfig:
         its own check under the training rules; DAgger's validation is ``evaluate_policy``, so that check
         is cut to TRAIN_CHECK_STEPS steps of one seed (on bus_route it would cost about a minute an
         iteration); its numbers in ``bc/result.json`` mean nothing."""
+        from agents.rl.modules import NetworkConfig
+
         return TrainConfig(algo="bc", task=self.task, frames=self.bc_steps, bc_data=data, seed=seed,
                            checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
-                           max_episode_steps=TRAIN_CHECK_STEPS)
+                           max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
+                           network=NetworkConfig(intention=self.intention_obs is not None))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -137,13 +145,15 @@ class DaggerConfig:
     def from_dict(cls, d: dict[str, Any]) -> DaggerConfig:
         d = {k: v for k, v in d.items() if k in {f.name for f in fields(cls)}}
         d["expert_data"] = tuple(d.get("expert_data", ()))
+        d.setdefault("stall_s", None)  # runs from before the collection stall rule had none
         return cls(**d)
 
 
 # -- data ----------------------------------------------------------------------------------------------------
 def expert_data(cfg: DaggerConfig, out: Path) -> tuple[list[str], str, int, int]:
     """(expert dirs, the completed-episodes clone set, frames recorded, frames cloned) of iteration 0."""
-    dirs = [str(Path(d)) for d in cfg.expert_data] or collect_expert(cfg.task, out, cfg.expert_episodes)
+    dirs = [str(Path(d)) for d in cfg.expert_data] or collect_expert(cfg.task, out, cfg.expert_episodes,
+                                                                     intention=cfg.intention_obs)
     recorded = sum(json.loads((Path(d) / "manifest.json").read_text())["transitions"] for d in dirs)
     clone, _, kept = expert_subset(cfg.task, out, dirs, 1.0)
     return dirs, clone, recorded, kept
@@ -176,7 +186,8 @@ def collect_iteration(cfg: DaggerConfig, seed: int, iteration: int, policy: Path
         collect(CollectConfig(task=cfg.task, driver="expert", episodes=cfg.episodes_per_iter,
                               seed=cfg.collection_seed(seed, iteration), max_steps=cfg.max_episode_steps,
                               noise_hold=cfg.beta_hold, executor=f"policy:{policy}",
-                              expert_prob=cfg.beta(iteration)), out, progress=False)
+                              expert_prob=cfg.beta(iteration), intention=cfg.intention_obs,
+                              stall_s=cfg.stall_s), out, progress=False)
     return json.loads((out / "manifest.json").read_text())
 
 
@@ -429,6 +440,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-bc", action="store_true", help="drive iteration 0's clone on the test seeds too")
     p.add_argument("--max-episode-steps", type=int, default=d.max_episode_steps, help="truncate DAgger episodes")
     p.add_argument("--workers", type=int, default=d.workers, help="training seeds run at once")
+    p.add_argument("--intention-obs", choices=("recognised", "ground_truth"), default=None,
+                   help="policies read pedestrian intentions from this source (the data records them)")
+    p.add_argument("--stall-s", type=float, default=d.stall_s,
+                   help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
 
 
@@ -441,7 +456,8 @@ def main(argv: list[str] | None = None) -> int:
                            beta0=a.beta0, beta_decay=a.beta_decay, beta_hold=a.beta_hold, bc_steps=a.bc_steps,
                            seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
-                           max_episode_steps=a.max_episode_steps, workers=a.workers)
+                           max_episode_steps=a.max_episode_steps, workers=a.workers,
+                           intention_obs=a.intention_obs, stall_s=a.stall_s)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

@@ -36,8 +36,10 @@ ALGOS = ("unicve", "sac", "bc")
 EXPERT_SEED = 2000
 
 
-def collect_expert(task: str, out: Path, episodes: int, noisy_fraction: float = 0.75) -> list[str]:
-    """Clean and noise-injected expert episodes (the noise covers recoveries); returns the dataset dirs."""
+def collect_expert(task: str, out: Path, episodes: int, noisy_fraction: float = 0.75,
+                   intention: str | None = None) -> list[str]:
+    """Clean and noise-injected expert episodes (the noise covers recoveries); returns the dataset dirs.
+    ``intention``: also record the pedestrian_intent observation from that source."""
     from agents.data.collect import CollectConfig, collect
 
     n_noisy = int(round(episodes * noisy_fraction))
@@ -47,7 +49,7 @@ def collect_expert(task: str, out: Path, episodes: int, noisy_fraction: float = 
         d = out / "data" / f"{task}-{name}"
         if not (d / "manifest.json").exists() and n > 0:
             collect(CollectConfig(task=task, driver="expert", episodes=n, seed=seed, action_noise=sigma,
-                                  noise_hold=5 if sigma else 1), d, progress=False)
+                                  noise_hold=5 if sigma else 1, intention=intention), d, progress=False)
         if n > 0:
             dirs.append(str(d))
     return dirs
