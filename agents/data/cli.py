@@ -7,6 +7,8 @@ import json
 import sys
 from collections.abc import Sequence
 
+from agents.rl.intention import INTENTION_SOURCES
+
 
 def _collect(a: argparse.Namespace) -> int:
     import torch
@@ -62,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--sensors", nargs="*", help="extra observables to record (e.g. bev)")
     c.add_argument("--map-tokens", type=int, default=64, help="nearest map tokens kept per step (K)")
     c.add_argument("--no-reward", action="store_true", help="do not record the unified reward's terms")
-    c.add_argument("--intention", choices=("recognised", "ground_truth"), default=None,
+    c.add_argument("--intention", choices=INTENTION_SOURCES, default=None,
                    help="record the pedestrian_intent observation (for policies trained with intentions)")
     c.add_argument("--stall-s", type=float, default=None,
                    help="end an episode after the bus has stood this many seconds with no red light ahead")

@@ -7,6 +7,10 @@ Two sources with one interface (``reset(env)``, ``estimate(env) -> IntentionEsti
 * :class:`RecognisedIntention` runs the project's HGNN-MSTF recogniser on the bus's three-view skeleton
   observations over the last 4 s, combined with where each pedestrian stands (``agents.recognition.intent``),
   as the paper's section 3.2.1 does; nothing of the scripts is read.
+* :class:`LatchedIntention` (``recognised_latched``) holds each pedestrian's highest recognised P(pickup)
+  and P(yield) of the episode: a request, once seen, stands (a hailer waves for a few seconds, then
+  waits; the recogniser's probability drops between waves, and a policy without memory would forget
+  the request it slowed down for). It reads nothing the recogniser does not.
 """
 
 from __future__ import annotations
@@ -141,7 +145,28 @@ class RecognisedIntention:
                                  pick, yld)
 
 
-INTENTION_SOURCES = ("ground_truth", "recognised")
+class LatchedIntention:
+    """Each pedestrian's highest P(pickup) and P(yield) of ``source`` since the episode began."""
+
+    def __init__(self, source):
+        self.source = source
+        self._peak: dict[str, tuple[float, float]] = {}
+
+    def reset(self, env) -> None:
+        self.source.reset(env)
+        self._peak.clear()
+
+    def estimate(self, env) -> IntentionEstimate:
+        est = self.source.estimate(env)
+        pick, yld = est.p_pickup.copy(), est.p_yield.copy()
+        for i, name in enumerate(est.names):
+            pk, py = self._peak.get(name, (0.0, 0.0))
+            pick[i], yld[i] = max(pk, pick[i]), max(py, yld[i])
+            self._peak[name] = (float(pick[i]), float(yld[i]))
+        return IntentionEstimate(est.names, est.s, est.d, pick, yld)
+
+
+INTENTION_SOURCES = ("ground_truth", "recognised", "recognised_latched")
 
 
 def make_intention(name: str, range_m: float = 8.0):
@@ -149,15 +174,18 @@ def make_intention(name: str, range_m: float = 8.0):
         return GroundTruthIntention(range_m)
     if name == "recognised":
         return RecognisedIntention(range_m)
+    if name == "recognised_latched":
+        return LatchedIntention(RecognisedIntention(range_m))
     raise ValueError(f"unknown intention source {name!r}; valid: {', '.join(INTENTION_SOURCES)}")
 
 
 __all__ = [
     "INTENTION_SOURCES",
+    "TRUTH_SCENARIOS",
     "GroundTruthIntention",
     "IntentionEstimate",
+    "LatchedIntention",
     "RecognisedIntention",
     "make_intention",
-    "TRUTH_SCENARIOS",
     "scenario_truth",
 ]

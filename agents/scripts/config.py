@@ -60,7 +60,7 @@ class TrainConfig:
     buffer_size: int = 100_000
     network: NetworkConfig = field(default_factory=NetworkConfig)
     bev_pool: int = 4
-    intention_obs: str | None = None  # None, "ground_truth" or "recognised"
+    intention_obs: str | None = None  # None or one of agents.rl.intention.INTENTION_SOURCES
     reward_without: tuple[str, ...] = ()  # ablations: drop whole reward terms ("r_l", "r_h")
     # the world-model critic target (UniCVE)
     world_model: str | None = None  # JTPWM checkpoint; None: the shipped one
@@ -126,8 +126,10 @@ class TrainConfig:
             if not 1 <= n < self.batch_size:
                 raise ValueError(f"TrainConfig.demo_ratio = {r!r} of batch_size {self.batch_size} gives {n} expert "
                                  f"transitions: both shares of a batch need at least one")
-        if self.intention_obs not in (None, "ground_truth", "recognised"):
-            raise ValueError(f"TrainConfig.intention_obs must be None, 'ground_truth' or 'recognised', "
+        from agents.rl.intention import INTENTION_SOURCES
+
+        if self.intention_obs is not None and self.intention_obs not in INTENTION_SOURCES:
+            raise ValueError(f"TrainConfig.intention_obs must be None or one of {', '.join(INTENTION_SOURCES)}, "
                              f"got {self.intention_obs!r}")
         if self.network.intention != (self.intention_obs is not None):
             raise ValueError("TrainConfig.network.intention must be set exactly when intention_obs is")

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.rl.intention import INTENTION_SOURCES
 from agents.scripts.config import TEST_SEED_BASE, TRAIN_SEED_STRIDE, VALIDATION_SEEDS, TrainConfig
 from agents.scripts.learning_experiments import (EXPERT_SEED, TEST_TABLE_HEADER, _mean_std, collect_expert, evaluate_policy,
                                                  expert_subset, run_one, test_table_row)
@@ -440,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-bc", action="store_true", help="drive iteration 0's clone on the test seeds too")
     p.add_argument("--max-episode-steps", type=int, default=d.max_episode_steps, help="truncate DAgger episodes")
     p.add_argument("--workers", type=int, default=d.workers, help="training seeds run at once")
-    p.add_argument("--intention-obs", choices=("recognised", "ground_truth"), default=None,
+    p.add_argument("--intention-obs", choices=INTENTION_SOURCES, default=None,
                    help="policies read pedestrian intentions from this source (the data records them)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")

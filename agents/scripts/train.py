@@ -31,6 +31,7 @@ from typing import Any
 
 import torch
 
+from agents.rl.intention import INTENTION_SOURCES
 from agents.scripts.config import ALGOS, BACKENDS, TrainConfig
 from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, expert_replay,
                                   init_lazy_modules, load_checkpoint, make_loss, make_networks, make_optimisers,
@@ -557,7 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--bev", action="store_true", help="CTX-HG on the BEV (the bev sensor on)")
     p.add_argument("--knn-k", type=int, default=d.network.knn_k, help="CTX-HG hyperedge size K")
-    p.add_argument("--intention-obs", choices=("ground_truth", "recognised"), default=None,
+    p.add_argument("--intention-obs", choices=INTENTION_SOURCES, default=None,
                    help="give the policy pedestrians' intentions (ground truth, or HGNN-MSTF)")
     p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
                    help="reward terms to drop (ablations)")
