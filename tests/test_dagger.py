@@ -102,7 +102,8 @@ def test_cli_exposes_executor(tmp_path, capsys):
 @pytest.mark.parametrize("kwargs, name", [({"beta0": 1.5}, "beta0"), ({"beta_decay": -1.0}, "beta_decay"),
                                           ({"iterations": -1}, "iterations"), ({"val_episodes": 6}, "val_episodes"),
                                           ({"task": "no_such_task"}, "no_such_task"), ({"seeds": 0}, "seeds"),
-                                          ({"intention_obs": "psychic"}, "psychic"), ({"stall_s": -1.0}, "stall_s")])
+                                          ({"intention_obs": "psychic"}, "psychic"), ({"stall_s": -1.0}, "stall_s"),
+                                          ({"teacher": "oracle"}, "oracle")])
 def test_bad_dagger_config_names_the_value(kwargs, name):
     from agents.scripts.dagger import DaggerConfig
 

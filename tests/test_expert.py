@@ -178,3 +178,32 @@ def test_expert_scores_on_the_basic_tasks(task, full, tmp_path):
         assert any(np.max(p["lane_change_active"]) == 1.0 for p in profiles)
     if task == "right_turn":  # crossing traffic has a finite time to the conflict point at times
         assert any(np.isfinite(np.array(p["tti_min_s"], float)).any() for p in profiles)
+
+
+def test_the_request_expert_pulls_in_only_after_the_hail():
+    """``expert_on_request`` (a DAgger teacher) knows of a pickup when the hailer has waved; the expert
+    knows it from the script at once. Both pick the passenger up."""
+    import tasks
+    from agents.drivers.expert import RequestExpertDriver
+    from agents.rl.reward import infraction_counts
+
+    assert isinstance(make_driver("expert_on_request"), RequestExpertDriver)
+    assert make_driver("expert_on_request").config.pickup_on_request
+    assert not make_driver("expert").config.pickup_on_request
+    first, picked = {}, {}
+    for name in ("expert", "expert_on_request"):
+        env = tasks.load("bus_stop_pickup", seed=4, hailers=1, other_bus=False)
+        ts = env.reset()
+        drv = make_driver(name)
+        drv.reset(env)
+        while not ts.last():
+            ts = env.step(drv.act(ts))
+            if name not in first and any(lim.name == "pickup" for lim in drv.last_limits):
+                gt = env.task.ground_truth(env.task.world)
+                people = next(iter(gt.values()))["people"]
+                first[name] = (env.task.world.time, any(p["requesting"] for p in people))
+        counts = {t.value: n for t, n in infraction_counts(env.task).items() if n}
+        picked[name] = (env.task.monitor.status.value, counts)
+    assert first["expert"][0] < first["expert_on_request"][0]
+    assert first["expert_on_request"][1]  # the hail had been made when it planned the halt
+    assert picked == {"expert": ("completed", {}), "expert_on_request": ("completed", {})}

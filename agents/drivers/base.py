@@ -12,6 +12,7 @@ _DRIVERS: dict[str, tuple[str, str]] = {
     "full_throttle": ("agents.drivers.naive", "FullThrottleDriver"),
     "no_interaction": ("agents.drivers.baselines", "NoInteractionDriver"),
     "expert": ("agents.drivers.expert", "ExpertDriver"),
+    "expert_on_request": ("agents.drivers.expert", "RequestExpertDriver"),
 }
 
 

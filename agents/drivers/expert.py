@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -71,6 +71,10 @@ class ExpertConfig:
     lc_duration_s: float = 4.5
     lc_min_length_m: float = 30.0
     lc_clear_ahead_m: float = 90.0  # no lane change with a stop line or lane end this close
+    # pedestrians: pull in for a hailer only once their hail has been made (the scenario's ``requesting``)
+    # rather than for everyone who means to board from the start; the teacher of a student that learns
+    # of a request from the gesture (driver ``expert_on_request``)
+    pickup_on_request: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -514,3 +518,11 @@ class ExpertDriver:
         alpha = math.atan2(dy, dx) - yaw
         delta = math.atan2(2.0 * spec.wheelbase * math.sin(alpha), dist)
         return float(np.clip(delta / spec.max_steer, -1.0, 1.0))
+
+
+class RequestExpertDriver(ExpertDriver):
+    """The expert with ``pickup_on_request``: it learns of a pickup when the hailer waves, as a student
+    reading the gesture can (the expert knows it from the script before any gesture). A DAgger teacher."""
+
+    def __init__(self, config: ExpertConfig | None = None, **kwargs):
+        super().__init__(replace(config or ExpertConfig(), pickup_on_request=True), **kwargs)

@@ -79,6 +79,7 @@ class DaggerConfig:
     workers: int = 1  # training seeds run at once
     intention_obs: str | None = None  # the policies read pedestrian_intent from this source (recorded with it)
     stall_s: float | None = 30.0  # a DAgger episode ends after the bus stood this long with no red ahead
+    teacher: str = "expert"  # the driver that labels the DAgger episodes (expert_on_request: see dagger.md)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -96,6 +97,9 @@ class DaggerConfig:
         if self.val_episodes > len(VALIDATION_SEEDS):
             raise ValueError(f"DaggerConfig.val_episodes must be <= {len(VALIDATION_SEEDS)} (the validation "
                              f"seeds), got {self.val_episodes!r}")
+        from agents.data.collect import check_driver_spec
+
+        check_driver_spec(self.teacher, "DaggerConfig.teacher")
         if self.stall_s is not None and not (math.isfinite(self.stall_s) and self.stall_s > 0):
             raise ValueError(f"DaggerConfig.stall_s must be None or a finite number of seconds > 0, "
                              f"got {self.stall_s!r}")
@@ -147,6 +151,7 @@ class DaggerConfig:
         d = {k: v for k, v in d.items() if k in {f.name for f in fields(cls)}}
         d["expert_data"] = tuple(d.get("expert_data", ()))
         d.setdefault("stall_s", None)  # runs from before the collection stall rule had none
+        d.setdefault("teacher", "expert")
         return cls(**d)
 
 
@@ -184,7 +189,7 @@ def collect_iteration(cfg: DaggerConfig, seed: int, iteration: int, policy: Path
     from agents.data.collect import CollectConfig, collect
 
     if not (out / "manifest.json").exists():
-        collect(CollectConfig(task=cfg.task, driver="expert", episodes=cfg.episodes_per_iter,
+        collect(CollectConfig(task=cfg.task, driver=cfg.teacher, episodes=cfg.episodes_per_iter,
                               seed=cfg.collection_seed(seed, iteration), max_steps=cfg.max_episode_steps,
                               noise_hold=cfg.beta_hold, executor=f"policy:{policy}",
                               expert_prob=cfg.beta(iteration), intention=cfg.intention_obs,
@@ -443,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=d.workers, help="training seeds run at once")
     p.add_argument("--intention-obs", choices=INTENTION_SOURCES, default=None,
                    help="policies read pedestrian intentions from this source (the data records them)")
+    p.add_argument("--teacher", default=d.teacher,
+                   help="driver that labels the DAgger episodes (expert, or expert_on_request: pickups only "
+                        "once the hail is made)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -458,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
                            seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
-                           intention_obs=a.intention_obs, stall_s=a.stall_s)
+                           intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

@@ -107,6 +107,7 @@ class BusStopPickup:
         self._cache: tuple | None = None
         self._locked: tuple[float, float] | None = None  # (front, rear axle) of the halt, once pulling in
         self._phase = "idle"  # idle, entering, in_bay, leaving, rejoin, back
+        self._requested: set[str] = set()  # who has hailed (ExpertConfig.pickup_on_request)
 
     def halt(self, sit: Situation, cfg: ExpertConfig) -> tuple[float, float] | None:
         """Route s of the front bumper and of the rear axle where the bus halts for its waiting passengers;
@@ -116,7 +117,10 @@ class BusStopPickup:
             return self._cache[1]
         gt = self.task.ground_truth(w)[self.scenario.name]
         s0, s1 = gt["bay_s"]
-        want = [p for p in gt["people"] if p["intends_to_board"]]
+        if cfg.pickup_on_request:  # a hail once seen stands until the hailer boards or is left behind
+            self._requested.update(p["name"] for p in gt["people"] if p["requesting"])
+        want = [p for p in gt["people"] if p["intends_to_board"]
+                and (not cfg.pickup_on_request or p["name"] in self._requested)]
         out = None
         if want and sit.rear <= s1:
             if self._locked is not None:
