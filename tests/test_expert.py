@@ -207,3 +207,26 @@ def test_the_request_expert_pulls_in_only_after_the_hail():
     assert first["expert"][0] < first["expert_on_request"][0]
     assert first["expert_on_request"][1]  # the hail had been made when it planned the halt
     assert picked == {"expert": ("completed", {}), "expert_on_request": ("completed", {})}
+
+
+def test_a_halt_short_of_the_bay_is_no_deadlock():
+    """A late request (``expert_on_request``, seed 511: two hailers wave when the bus is 20 m from the bay)
+    brings the bus to rest 1.8 m off the bay's centre line. Hailers walk to the door only of a bus where
+    a pickup can count, so they stay on the platform; the expert creeps on to steer in and, out of room,
+    gives the pickups up and leaves. Before, the hailers stood at its door and it waited for good."""
+    import tasks
+    from agents.rl.reward import infraction_counts
+
+    env = tasks.load("bus_stop_pickup", seed=511)
+    ts = env.reset()
+    drv = make_driver("expert_on_request")
+    drv.reset(env)
+    scenario = env.task.scenarios[0]
+    while not ts.last():
+        ts = env.step(drv.act(ts))
+        w = env.task.world
+        if abs(w.route_d - scenario.geo.bay_offset) > scenario.monitor.config.lateral_tolerance_m:
+            states = {sc.state for sc, role in zip(scenario.scripts, scenario.role) if role == "hailer"}
+            assert not states & {"boarding", "at_door"}, (w.time, states)
+    counts = {t.value: n for t, n in infraction_counts(env.task).items() if n}
+    assert env.task.monitor.status.value == "completed" and counts == {"missed_pickup": 2}

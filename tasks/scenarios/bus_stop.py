@@ -20,7 +20,9 @@ passenger route. Seeded per episode (ranges):
 
 A pickup (``unicve_sim.metrics.pickups``) counts when the bus halts in the bay (within 0.8 m of its
 centre line, door inside the bay) with its door within 15 m of a hailer along the route for 3 s and
-the hailer has walked to the door; the passenger then boards (leaves the scene). ``missed_pickup``:
+the hailer has walked to the door; the passenger then boards (leaves the scene). Hailers walk to the
+door only of a bus halted where a pickup can count (within that 0.8 m of the bay's centre line); by a
+bus halted short of the bay they keep hailing from the platform. ``missed_pickup``:
 the bus leaves the stop without a passenger who hailed; ``unneeded_stop``: it halts at the stop for 3 s
 with nobody asking. ``events``: requests, pickups, misses, unneeded stops, time to pickup, variant.
 Phases: approach, pull in, dwell, boarded, leave (or pass).
@@ -124,11 +126,11 @@ class PlatformHailer(BusStopHailer):
         if self.state == "hailing" and alongside and abs(bus.speed) < self.slow_mps:
             front = bus.position + bus.front_offset * np.array([math.cos(bus.heading), math.sin(bus.heading)])
             self._face(math.atan2(*(front - me)[::-1]), tolerance=0.3)
-            if abs(bus.speed) < 0.3 and bus.distance(me) < self.board_distance:
+            if abs(bus.speed) < 0.3 and bus.distance(me) < self.board_distance and self.bay_ok():
                 self._set_state("boarding", time)
             return
         if self.state == "waiting" and self.hailed and alongside and abs(bus.speed) < 0.3 \
-                and bus.distance(me) < self.board_distance:
+                and bus.distance(me) < self.board_distance and self.bay_ok():
             self._set_state("boarding", time)  # it did stop for us after all
             return
         super().step(physics, time, bus)
@@ -236,7 +238,7 @@ class BusStopScenario(Scenario):
             if j < n_hail:
                 script = PlatformHailer(self.peds[k], self._child(), geo.xy(s, d), heading,
                                        hail_distance=(25.0, 55.0), board_distance=18.0,
-                                       door_offset=(self.door_x, self.door_y))
+                                       door_offset=(self.door_x, self.door_y), in_bay=self._bus_in_bay)
                 self.role[k] = "hailer"
             else:
                 face = heading + 0.5 * math.pi + float(r.uniform(-0.9, 0.9))
@@ -288,6 +290,7 @@ class BusStopScenario(Scenario):
         else:
             tr.park(physics, self.other)
         self.monitor = PickupMonitor(PickupConfig(bay_s=geo.bay, bay_offset=geo.bay_offset), n)
+        self._in_bay = False
         self._halted_since: float | None = None
         self._last: tuple | None = None
         self._finished = False
@@ -326,8 +329,13 @@ class BusStopScenario(Scenario):
         return np.array([isinstance(sc, BusStopHailer) and sc.state in ("hailing", "boarding", "at_door")
                          for sc in self.scripts])
 
+    def _bus_in_bay(self) -> bool:
+        """Where a pickup can count (the monitor's lateral tolerance): only then do hailers walk to the door."""
+        return self._in_bay
+
     def before_step(self, task, physics, world: WorldState) -> None:
         t = world.time
+        self._in_bay = abs(world.route_d - self.geo.bay_offset) <= self.monitor.config.lateral_tolerance_m
         bus = BusView.from_world(world)
         door = self._door_xy(world)
         for k, sc in enumerate(self.scripts):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -293,7 +293,9 @@ class SidewalkWalker(PedestrianScript):
 
 
 class BusStopHailer(PedestrianScript):
-    """A passenger at a stop: waits, hails the approaching bus, walks to its door once it stops."""
+    """A passenger at a stop: waits, hails the approaching bus, walks to its door once it stops (and, with
+    ``in_bay``, only once it stops where ``in_bay()`` says a pickup can count: by a bus halted short of
+    the bay the passenger keeps hailing)."""
 
     def __init__(
         self,
@@ -304,8 +306,10 @@ class BusStopHailer(PedestrianScript):
         hail_distance: tuple[float, float] = (25.0, 55.0),
         board_distance: float = 18.0,
         door_offset: tuple[float, float] = (4.6, -1.4),
+        in_bay: Callable[[], bool] | None = None,
     ) -> None:
         super().__init__(pedestrian, rng)
+        self.in_bay = in_bay
         self.stop_position = _point("stop_position", stop_position)
         if not math.isfinite(road_heading):
             raise ValueError(f"road_heading must be finite, got {road_heading!r}")
@@ -317,6 +321,10 @@ class BusStopHailer(PedestrianScript):
         self.board_distance = float(board_distance)
         self.door_offset = np.asarray(door_offset, dtype=float)  # in the bus frame (right-side door)
         self._until = 0.0
+
+    def bay_ok(self) -> bool:
+        """Whether the bus stands where the passenger walks to its door (always, without ``in_bay``)."""
+        return self.in_bay is None or bool(self.in_bay())
 
     def _wait_facing(self) -> float:
         """Face the road, turned towards where buses come from (a stop on the right-hand kerb)."""
@@ -351,7 +359,7 @@ class BusStopHailer(PedestrianScript):
                 ),
                 tolerance=0.3,
             )
-            if abs(bus.speed) < 0.3 and bus.distance(me) < self.board_distance:
+            if abs(bus.speed) < 0.3 and bus.distance(me) < self.board_distance and self.bay_ok():
                 self._set_state("boarding", time)
             elif ahead < -2.0:  # the bus went past
                 self._idle(time)

@@ -12,7 +12,12 @@ intends to board and who intends to cross, which the scripts know before any ges
   (``PICKUP_DECEL``, the paper's 0.9 m/s^2), pull into the bay (a ``lateral_target`` of the bay offset)
   and stop with the door as near the passenger as the bay allows (room to pull in and out, a gap to
   any vehicle already in the bay); hold until everyone who asked has boarded, then pull out (below
-  ``PULL_OUT_SPEED``) back into the lane. Nobody asking: no constraint, the bus drives past. Until it
+  ``PULL_OUT_SPEED``) back into the lane. A bus standing at its halt further than ``REALIGN_D_M`` off the
+  bay's centre line (pushed there, stopped there by another driver, or brought to rest early by a late
+  request: no pickup counts there, and the hailers wait on the platform) moves its halt up to
+  ``REALIGN_STEP_M`` on, as far as the bay leaves room, and steers in as it creeps; with no room left
+  it gives the pickup up and leaves (a missed pickup, not a bus standing at the stop for good). Nobody
+  asking: no constraint, the bus drives past. Until it
   pulls in, the halt is a stop ahead for the lane-change planner (``stop_ahead``): the bay is on the
   route lane's side, so the bus does not overtake toward it (an overtake there left it swinging back
   across a queue into the bay, held half in it) and an overtake under way comes back in time.
@@ -52,6 +57,12 @@ ENTRY_OVERSHOOT = 1.1
 EXIT_OVERSHOOT_M = 0.7
 #: speed cap (m/s) until the bus is back in its lane after a pickup
 PULL_OUT_SPEED = 5.0
+#: a bus standing at its halt this far (m) off the bay's centre line (a pickup counts within 0.8 m)
+#: moves the halt up to this far (m) on, to steer in as it creeps; the front bumper stays this far (m)
+#: short of the bay's end
+REALIGN_D_M = 0.5
+REALIGN_STEP_M = 4.0
+REALIGN_END_ROOM_M = 4.0
 #: the fraction of the expert's cosine ramp at which it reaches 1 / ENTRY_OVERSHOOT of its target
 _ENTRY_FRACTION = math.acos(1.0 - 2.0 / ENTRY_OVERSHOOT) / math.pi
 
@@ -108,6 +119,7 @@ class BusStopPickup:
         self._locked: tuple[float, float] | None = None  # (front, rear axle) of the halt, once pulling in
         self._phase = "idle"  # idle, entering, in_bay, leaving, rejoin, back
         self._requested: set[str] = set()  # who has hailed (ExpertConfig.pickup_on_request)
+        self._abandoned = False  # halted off the bay with no room left to re-align: the pickup is given up
 
     def halt(self, sit: Situation, cfg: ExpertConfig) -> tuple[float, float] | None:
         """Route s of the front bumper and of the rear axle where the bus halts for its waiting passengers;
@@ -122,7 +134,7 @@ class BusStopPickup:
         want = [p for p in gt["people"] if p["intends_to_board"]
                 and (not cfg.pickup_on_request or p["name"] in self._requested)]
         out = None
-        if want and sit.rear <= s1:
+        if want and sit.rear <= s1 and not self._abandoned:
             if self._locked is not None:
                 out = self._locked
             else:
@@ -188,8 +200,27 @@ class BusStopPickup:
             return None
         return 0.0
 
+    def _realign(self, sit: Situation, h: tuple[float, float]) -> tuple[float, float] | None:
+        """The halt moved on when the bus stands at it too far off the bay's centre (module docstring)."""
+        if self._locked is None or self._phase not in ("entering", "in_bay") or abs(sit.v) > 0.3 \
+                or h[0] - sit.front > 1.0:
+            return h
+        gt = self.task.ground_truth(sit.world)[self.scenario.name]
+        step = min(REALIGN_STEP_M, gt["bay_s"][1] - REALIGN_END_ROOM_M - h[0])
+        if abs(sit.d - float(gt["bay_offset"])) <= REALIGN_D_M:
+            return h  # in the bay
+        if step <= 0.5:
+            self._abandoned = True  # no room left in the bay: leave
+            self._cache = None
+            return None
+        self._locked = (h[0] + step, h[1] + step)
+        self._cache = (sit.world, self._locked)
+        return self._locked
+
     def limits(self, sit: Situation, cfg: ExpertConfig) -> Sequence[Limit]:
         h = self.halt(sit, cfg)
+        if h is not None:
+            h = self._realign(sit, h)
         if h is None:
             if self._phase == "rejoin" and abs(sit.d) < 0.3:
                 self._phase = "back"  # in the lane again: no more cap
