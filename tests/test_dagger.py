@@ -163,7 +163,7 @@ class StandStill:
     """Holds the brake: the executor a stuck clone is."""
 
     def reset(self, env) -> None:
-        pass
+        """A driver without state: nothing to set up for a new episode."""
 
     def act(self, timestep) -> np.ndarray:
         return np.array([0.0, 1.0, 0.0])
