@@ -43,6 +43,11 @@ from unicve_sim.validation import check_fields
 LOOKAHEAD_POINTS = 10
 LOOKAHEAD_SPACING_M = 5.0
 STOP_LINE_HORIZON_M = 100.0
+#: The ``bus_stop_ahead`` observable: the next bus bay beside the route within this many metres of the
+#: bus front, [present, bay start - front, bay end - front, bay centre's lateral offset]; a bay stays in
+#: view until the bus's rear has passed its end (so the distances go negative while the bus stands in it).
+BUS_STOP_HORIZON_M = 100.0
+NO_BUS_STOP = (0.0, BUS_STOP_HORIZON_M, BUS_STOP_HORIZON_M, 0.0)
 #: The ``actors`` observable: this many nearest actors within ACTOR_RANGE_M, rows
 #: [present, x, y, yaw, vx, vy, length, width] in the ego frame (velocity relative to the bus).
 ACTOR_SLOTS = 8
@@ -126,6 +131,7 @@ class DrivingTask(composer.Task):
         self.signal_groups = self.network.signal_groups
         self._plans = signal_plans()
         self._stop_lines = self.route.stop_lines()
+        self._bus_stops = self.route.bus_stops()
         # the lanes beside the route, for the score's outside-route-lanes rule (tabulated once)
         self.route_lanes = RouteLanes.from_route(self.route, config.start_s, self.end_s)
         self.build_scene()
@@ -441,6 +447,7 @@ class DrivingTask(composer.Task):
             "route_ahead": observable.Generic(self._obs_route_ahead),
             "stop_line_ahead": observable.Generic(self._obs_stop_line),
             "actors": observable.Generic(self._obs_actors),
+            "bus_stop_ahead": observable.Generic(self._obs_bus_stop),
         }
         for o in obs.values():
             o.enabled = True
@@ -489,6 +496,18 @@ class DrivingTask(composer.Task):
         if state is not None:
             onehot[state] = 1.0
         return np.array([min(d, STOP_LINE_HORIZON_M), *onehot], np.float32)
+
+    def _obs_bus_stop(self, physics) -> np.ndarray:
+        """The next bus bay, map knowledge as the stop line is: where a pickup can count, whether or not
+        anyone waits there (the pedestrians and their intentions are other observations)."""
+        w = self._world_for(physics)
+        front = w.route_s + self.bus.spec.wheelbase + self.bus.spec.front_overhang
+        for s0, s1, bs in self._bus_stops:
+            if s1 > front - self.bus.spec.length:
+                if s0 - front > BUS_STOP_HORIZON_M:
+                    break
+                return np.array([1.0, s0 - front, min(s1 - front, BUS_STOP_HORIZON_M), bs.bay_offset], np.float32)
+        return np.array(NO_BUS_STOP, np.float32)
 
     def _obs_actors(self, physics) -> np.ndarray:
         """The ACTOR_SLOTS nearest actors within ACTOR_RANGE_M, nearest first, in the ego frame:

@@ -53,8 +53,10 @@ class PolicyDriver:
 
         net = self.payload["network"]
         obs = timestep.observation
-        td = {k: torch.as_tensor(np.asarray(obs[k], np.float32)) for k in ("ego_state", "route_ahead",
-                                                                             "stop_line_ahead", "actors")}
+        keys = ["ego_state", "route_ahead", "stop_line_ahead", "actors"]
+        if net.get("bus_stop"):
+            keys.append("bus_stop_ahead")
+        td = {k: torch.as_tensor(np.asarray(obs[k], np.float32)) for k in keys}
         if net.get("bev"):
             bev = torch.as_tensor(np.asarray(obs["bev"], np.float32))
             td["bev"] = pool_bev(bev, self.bev_pool) if self.bev_pool > 1 else bev

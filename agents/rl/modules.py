@@ -31,6 +31,8 @@ STATE_KEYS = ("ego_state", "route_ahead", "stop_line_ahead")
 EGO_SCALE = (12.0, 1.0, 5.0, 4.0, 1.0, 12.0, 1.0, 1.0, 1.0, 1.0)
 #: actors rows: present, x, y, yaw, vx, vy, length, width
 ACTOR_SCALE = (1.0, 50.0, 50.0, 3.1416, 10.0, 10.0, 10.0, 5.0)
+#: divide each bus_stop_ahead column by this: present, bay start - front, bay end - front, lateral offset
+BUS_STOP_SCALE = (1.0, 50.0, 50.0, 4.0)
 #: pedestrian_intent rows: present, x, y, P(pickup), P(yield)
 INTENT_SCALE = (1.0, 50.0, 50.0, 1.0, 1.0)
 
@@ -38,7 +40,8 @@ INTENT_SCALE = (1.0, 50.0, 50.0, 1.0, 1.0)
 @dataclass(frozen=True)
 class NetworkConfig:
     """Sizes of the encoders and heads. ``bev``: CTX-HG on the BEV (needs the ``bev`` observation);
-    ``intention``: encode the ``pedestrian_intent`` observation."""
+    ``intention``: encode the ``pedestrian_intent`` observation; ``bus_stop``: the ``bus_stop_ahead``
+    observation (where the next bay is: without it a policy cannot know where a pickup counts)."""
 
     hidden: int = 128
     actor_feat: int = 64
@@ -49,6 +52,7 @@ class NetworkConfig:
     knn_k: int = 10
     hg_layers: int = 2
     intention: bool = False
+    bus_stop: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -64,6 +68,8 @@ class NetworkConfig:
 
     def in_keys(self) -> list[str]:
         keys = [*STATE_KEYS, "actors"]
+        if self.bus_stop:
+            keys.append("bus_stop_ahead")
         if self.intention:
             keys.append("pedestrian_intent")
         if self.bev:
@@ -190,7 +196,8 @@ class ObservationEncoder(nn.Module):
         self.config = config
         h = config.hidden
         self.register_buffer("ego_scale", torch.tensor(EGO_SCALE), persistent=False)
-        self.state = mlp(10 + 20 + 4, h, h)
+        self.register_buffer("bus_stop_scale", torch.tensor(BUS_STOP_SCALE), persistent=False)
+        self.state = mlp(10 + 20 + 4 + (4 if config.bus_stop else 0), h, h)
         self.actors = SetEncoder(8, config.actor_feat, h, ACTOR_SCALE)
         width = h + config.actor_feat
         if config.intention:
@@ -204,9 +211,13 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, ego_state, route_ahead, stop_line_ahead, actors, *extra) -> torch.Tensor:
         stop = torch.cat([stop_line_ahead[..., :1] / 100.0, stop_line_ahead[..., 1:]], -1)
-        s = self.state(torch.cat([ego_state / self.ego_scale, route_ahead / 50.0, stop], -1))
-        parts = [s, self.actors(actors, s)]
+        state = [ego_state / self.ego_scale, route_ahead / 50.0, stop]
         k = 0
+        if self.config.bus_stop:
+            state.append(extra[k] / self.bus_stop_scale)
+            k += 1
+        s = self.state(torch.cat(state, -1))
+        parts = [s, self.actors(actors, s)]
         if self.config.intention:
             parts.append(self.intent(extra[k], s))
             k += 1

@@ -32,6 +32,7 @@ import math
 import shlex
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -80,6 +81,7 @@ class DaggerConfig:
     intention_obs: str | None = None  # the policies read pedestrian_intent from this source (recorded with it)
     stall_s: float | None = 30.0  # a DAgger episode ends after the bus stood this long with no red ahead
     teacher: str = "expert"  # the driver that labels the DAgger episodes (expert_on_request: see dagger.md)
+    bus_stop_obs: bool = True  # the policies see the next bus bay (bus_stop_ahead)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -141,7 +143,8 @@ class DaggerConfig:
         return TrainConfig(algo="bc", task=self.task, frames=self.bc_steps, bc_data=data, seed=seed,
                            checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
-                           network=NetworkConfig(intention=self.intention_obs is not None))
+                           network=NetworkConfig(intention=self.intention_obs is not None,
+                                                 bus_stop=self.bus_stop_obs))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -152,6 +155,7 @@ class DaggerConfig:
         d["expert_data"] = tuple(d.get("expert_data", ()))
         d.setdefault("stall_s", None)  # runs from before the collection stall rule had none
         d.setdefault("teacher", "expert")
+        d.setdefault("bus_stop_obs", False)  # runs from before the bus_stop_ahead observation
         return cls(**d)
 
 
@@ -197,53 +201,59 @@ def collect_iteration(cfg: DaggerConfig, seed: int, iteration: int, policy: Path
     return json.loads((out / "manifest.json").read_text())
 
 
-# -- one training seed -----------------------------------------------------------------------------------------
-def run_seed(cfg: DaggerConfig, seed: int, out: Path, clone: str, expert_frames: int) -> list[dict[str, Any]]:
-    """Iterations 0..cfg.iterations of training seed ``seed``; one row per iteration (finished ones are
-    read back)."""
+# -- one training seed ---------------------------------------------------------------------------------------------
+def run_iteration(cfg: DaggerConfig, seed: int, it: int, out: Path, clone: str, expert_frames: int) -> dict[str, Any]:
+    """Iteration ``it`` of training seed ``seed`` (iteration ``it - 1`` finished): collect, retrain, validate;
+    its row (read back when finished). One call a worker process: BC, HGNN-MSTF and the datasets of one
+    iteration are freed with the process (five iterations in one process grew it to ~8 GB)."""
     import torch
 
     torch.set_num_threads(1)
     from unicve_sim.io import atomic_write_json
 
     root = out / f"seed{seed}"
-    rows: list[dict[str, Any]] = []
+    d = root / f"iter{it}"
+    done = d / "iteration.json"
+    if done.exists():
+        return json.loads(done.read_text())
     data: tuple[str, ...] = (clone,)
     frames = expert_frames
-    for it in range(cfg.iterations + 1):
-        d = root / f"iter{it}"
-        done = d / "iteration.json"
-        if done.exists():
-            row = json.loads(done.read_text())
-            rows.append(row)
-            data, frames = tuple(row["bc_data"]), row["frames"]
-            continue
-        t0 = time.perf_counter()
-        collected = None
-        if it > 0:
-            m = collect_iteration(cfg, seed, it, Path(rows[-1]["policy"]), d / "data")
-            data = (*data, str(d / "data"))
-            frames += int(m["transitions"])
-            collected = {"seeds": m["episode_seeds"], "frames": int(m["transitions"]), "beta": cfg.beta(it),
-                         "executor": m["executor"], "per_episode": m["per_episode"]}
-        t1 = time.perf_counter()
-        result = run_one(cfg.bc_config(data, seed), d / "bc")
-        t2 = time.perf_counter()
-        policy = d / "bc" / "policy.pt"
-        val = evaluate_policy(f"policy:{policy}", cfg.task, cfg.validation_seeds(), d / "validation.json")
-        t3 = time.perf_counter()
-        row = {"seed": seed, "iteration": it, "beta": cfg.beta(it) if it else 1.0, "frames": frames,
-               "trained_frames": int(result["frames"]), "bc_data": list(data), "policy": str(policy),
-               "collected": collected, "bc_wall_s": float(result["wall_s"]),
-               "validation": {k: _mean_std(val, k)[0] for k in METRICS}, "validation_rows": val,
-               "wall_s": {"collect": t1 - t0, "train": t2 - t1, "validate": t3 - t2}}
-        atomic_write_json(done, row)
-        rows.append(row)
-        v = row["validation"]
-        print(f"seed {seed} iteration {it}: {frames} frames charged, {row['trained_frames']} trained on; "
-              f"validation RC {v['route_completion']:.1f} DS {v['driving_score']:.1f} "
-              f"completed {100 * v['completed']:.0f} % ({t3 - t0:.0f} s)", flush=True)
-    return rows
+    prev = json.loads((root / f"iter{it - 1}" / "iteration.json").read_text()) if it > 0 else None
+    t0 = time.perf_counter()
+    collected = None
+    if prev is not None:
+        data, frames = tuple(prev["bc_data"]), int(prev["frames"])
+        m = collect_iteration(cfg, seed, it, Path(prev["policy"]), d / "data")
+        data = (*data, str(d / "data"))
+        frames += int(m["transitions"])
+        collected = {"seeds": m["episode_seeds"], "frames": int(m["transitions"]), "beta": cfg.beta(it),
+                     "executor": m["executor"], "per_episode": m["per_episode"]}
+    t1 = time.perf_counter()
+    result = run_one(cfg.bc_config(data, seed), d / "bc")
+    t2 = time.perf_counter()
+    policy = d / "bc" / "policy.pt"
+    val = evaluate_policy(f"policy:{policy}", cfg.task, cfg.validation_seeds(), d / "validation.json")
+    t3 = time.perf_counter()
+    row = {"seed": seed, "iteration": it, "beta": cfg.beta(it) if it else 1.0, "frames": frames,
+           "trained_frames": int(result["frames"]), "bc_data": list(data), "policy": str(policy),
+           "collected": collected, "bc_wall_s": float(result["wall_s"]),
+           "validation": {k: _mean_std(val, k)[0] for k in METRICS}, "validation_rows": val,
+           "wall_s": {"collect": t1 - t0, "train": t2 - t1, "validate": t3 - t2}}
+    atomic_write_json(done, row)
+    v = row["validation"]
+    print(f"seed {seed} iteration {it}: {frames} frames charged, {row['trained_frames']} trained on; "
+          f"validation RC {v['route_completion']:.1f} DS {v['driving_score']:.1f} "
+          f"completed {100 * v['completed']:.0f} % ({t3 - t0:.0f} s)", flush=True)
+    return row
+
+
+def run_seed(cfg: DaggerConfig, seed: int, out: Path, clone: str, expert_frames: int,
+             submit=None) -> list[dict[str, Any]]:
+    """Iterations 0..cfg.iterations of training seed ``seed``, each through ``submit`` (a worker pool's,
+    or here and now); one row per iteration."""
+    submit = submit or _run_now
+    return [submit(run_iteration, cfg, seed, it, out, clone, expert_frames).result()
+            for it in range(cfg.iterations + 1)]
 
 
 # -- the experiment ----------------------------------------------------------------------------------------------
@@ -287,10 +297,13 @@ def run(cfg: DaggerConfig, out: Path, command: str = "") -> dict[str, Any]:
     check_seeds(cfg, dirs)
     print(f"expert frames {expert_frames} ({cloned} in completed episodes: iteration 0 clones those)", flush=True)
     parallel = cfg.workers > 1 and cfg.seeds > 1
-    with worker_pool(min(cfg.workers, cfg.seeds)) if parallel else nullcontext() as pool:
+    # a fresh process per iteration and per test (max_tasks_per_child=1); one thread per training seed
+    # hands its iterations to the pool in order, so no seed waits for another's iteration
+    with worker_pool(min(cfg.workers, cfg.seeds), max_tasks_per_child=1) if parallel else nullcontext() as pool:
         submit = pool.submit if pool is not None else _run_now
-        futures = [submit(run_seed, cfg, s, out, clone, expert_frames) for s in range(cfg.seeds)]
-        curves = [f.result() for f in futures]
+        with ThreadPoolExecutor(cfg.seeds) as seeds:
+            chains = [seeds.submit(run_seed, cfg, s, out, clone, expert_frames, submit) for s in range(cfg.seeds)]
+            curves = [c.result() for c in chains]
         finals = {f"dagger_seed{s}": rows[-1] for s, rows in enumerate(curves)}
         if cfg.test_bc:
             finals.update({f"bc_seed{s}": rows[0] for s, rows in enumerate(curves)})
@@ -451,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", default=d.teacher,
                    help="driver that labels the DAgger episodes (expert, or expert_on_request: pickups only "
                         "once the hail is made)")
+    p.add_argument("--no-bus-stop-obs", dest="bus_stop_obs", action="store_false",
+                   help="policies without the next bus bay (bus_stop_ahead), as before it existed")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -466,7 +481,8 @@ def main(argv: list[str] | None = None) -> int:
                            seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
-                           intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher)
+                           intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
+                           bus_stop_obs=a.bus_stop_obs)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

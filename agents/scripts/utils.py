@@ -55,6 +55,8 @@ def init_lazy_modules(cfg: TrainConfig, actor, qvalue) -> None:
     n = cfg.network
     td = TensorDict({"ego_state": torch.zeros(1, 10), "route_ahead": torch.zeros(1, 20),
                      "stop_line_ahead": torch.zeros(1, 4), "actors": torch.zeros(1, 8, 8)}, [1])
+    if n.bus_stop:
+        td["bus_stop_ahead"] = torch.zeros(1, 4)
     if n.intention:
         td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
     if n.bev:

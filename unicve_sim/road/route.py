@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 
 from unicve_sim.road.geometry import FrenetPoint, GeometryError, Path
-from unicve_sim.road.network import RoadNetwork, check_connected
+from unicve_sim.road.network import BusStop, RoadNetwork, check_connected
 
 
 class Route:
@@ -64,6 +64,15 @@ class Route:
         for lane, s0 in zip(self.lanes, self.lane_s0):
             for sl in self.network.stop_lines_on(lane.id):
                 out.append((float(s0 + sl.s), sl))
+        return sorted(out, key=lambda t: t[0])
+
+    def bus_stops(self) -> list[tuple[float, float, BusStop]]:
+        """(route s of the bay's start, of its end, BusStop) for each bus stop beside the route, in order."""
+        out = []
+        for lane, s0 in zip(self.lanes, self.lane_s0):
+            for bs in self.network.bus_stops.values():
+                if bs.lane == lane.id:
+                    out.append((float(s0 + bs.s_start), float(s0 + bs.s_end), bs))
         return sorted(out, key=lambda t: t[0])
 
     def sub_route(self, first_lane: str, last_lane: str, name: str | None = None) -> "Route":
