@@ -10,6 +10,7 @@ import torch
 
 import tasks
 from agents.data.collect import CollectConfig, collect
+from agents.drivers import make_driver
 from tasks.free_drive import FreeDrive
 
 
@@ -138,6 +139,9 @@ def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     own, _, _ = collect(CollectConfig(ShortDrive.name, episodes=1, seed=9, max_steps=20, executor=f"policy:{clone}",
                                       reward=False), progress=False)
     assert torch.equal(shared["action"], own["action"])
+    # a policy trained on the ground truth, driven with what the recogniser sees
+    assert make_driver(f"policy+recognised_latched:{clone}").intention_obs == "recognised_latched"
+    assert make_driver(f"policy:{clone}").intention_obs == "ground_truth"
     # charged: every recorded frame so far; trained on: the completed expert episodes + every DAgger frame
     assert rows[0]["frames"] == expert["transitions"] == res["expert_frames"]
     assert rows[1]["frames"] == rows[0]["frames"] + dag["transitions"]

@@ -112,6 +112,10 @@ def test_bc_clones_recorded_expert_data_and_drives_as_a_policy(tmp_path):
     assert run.steps == 30
     with pytest.raises(ValueError, match="does not exist"):
         make_driver(f"policy:{tmp_path / 'missing.pt'}")
+    with pytest.raises(ValueError, match="trained without intentions"):
+        make_driver(f"policy+recognised:{policy}")
+    with pytest.raises(ValueError, match="'telepathy'"):
+        make_driver(f"policy+telepathy:{policy}")
     json.loads((tmp_path / "bc" / "config.json").read_text())
 
 

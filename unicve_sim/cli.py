@@ -277,7 +277,8 @@ def _driver_names() -> list[str]:
     from agents.drivers import base
 
     prefix = getattr(base, "POLICY_PREFIX", None)
-    return [*base.driver_names(), *([f"{prefix}PATH (a learned policy)"] if prefix else [])]
+    return [*base.driver_names(), *([f"{prefix}PATH (a learned policy; policy+SOURCE:PATH reads pedestrian "
+                                     f"intentions from SOURCE)"] if prefix else [])]
 
 
 def cmd_view(args) -> int:

@@ -96,10 +96,11 @@ class CollectConfig:
 
 def check_driver_spec(spec: str, what: str) -> None:
     """A registered driver name or ``policy:PATH`` naming an existing file, else a ValueError naming it."""
-    from agents.drivers.base import POLICY_PREFIX, driver_names
+    from agents.drivers.base import POLICY_PREFIX, driver_names, parse_policy_spec
 
-    if spec.startswith(POLICY_PREFIX):
-        path = Path(spec[len(POLICY_PREFIX):])
+    policy = parse_policy_spec(spec)
+    if policy is not None:
+        path = policy[0]
         if not path.is_file():
             raise ValueError(f"{what} {spec!r}: policy file {str(path)!r} does not exist")
     elif spec not in driver_names():
@@ -110,10 +111,11 @@ def check_driver_spec(spec: str, what: str) -> None:
 def driver_provenance(spec: str) -> dict:
     """What identifies a driver spec in a manifest: a policy file's sha256 (a path alone can be rewritten)."""
     from agents.data.store import _sha256
-    from agents.drivers.base import POLICY_PREFIX
+    from agents.drivers.base import parse_policy_spec
 
-    if spec.startswith(POLICY_PREFIX):
-        return {"spec": spec, "sha256": _sha256(Path(spec[len(POLICY_PREFIX):]))}
+    policy = parse_policy_spec(spec)
+    if policy is not None:
+        return {"spec": spec, "sha256": _sha256(policy[0])}
     return {"spec": spec}
 
 

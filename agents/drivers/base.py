@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -32,15 +33,36 @@ def driver_names() -> list[str]:
     return sorted(_DRIVERS)
 
 
-#: ``policy:PATH`` names a learned policy file (``unicve-sim train`` writes ``DIR/policy.pt``)
+#: ``policy:PATH`` names a learned policy file (``unicve-sim train`` writes ``DIR/policy.pt``);
+#: ``policy+SOURCE:PATH`` drives it with pedestrian intentions from SOURCE instead of the source it was
+#: trained with (a policy trained on the ground truth, driven with what HGNN-MSTF recognises)
 POLICY_PREFIX = "policy:"
 
 
+def parse_policy_spec(spec: str) -> tuple[Path, str | None] | None:
+    """(policy file, intention source or None) of a ``policy:PATH`` or ``policy+SOURCE:PATH`` spec; None
+    for any other driver name."""
+    head, sep, path = spec.partition(":")
+    if not sep or not (head == "policy" or head.startswith("policy+")):
+        return None
+    if head == "policy":
+        return Path(path), None
+    from agents.rl.intention import INTENTION_SOURCES
+
+    source = head[len("policy+"):]
+    if source not in INTENTION_SOURCES:
+        raise ValueError(f"driver {spec!r}: unknown intention source {source!r}; valid: "
+                         f"{', '.join(INTENTION_SOURCES)}")
+    return Path(path), source
+
+
 def make_driver(name: str, **kwargs) -> Driver:
-    if name.startswith(POLICY_PREFIX):
+    policy = parse_policy_spec(name)
+    if policy is not None:
         from agents.drivers.policy import PolicyDriver
 
-        return PolicyDriver(name[len(POLICY_PREFIX):], **kwargs)
+        path, intention = policy
+        return PolicyDriver(path, **({"intention": intention} if intention else {}), **kwargs)
     if name not in _DRIVERS:
         raise ValueError(f"unknown driver {name!r}; valid drivers: {', '.join(driver_names())}, "
                          f"or {POLICY_PREFIX}PATH for a learned policy")

@@ -16,7 +16,10 @@ from tensordict import TensorDict
 
 
 class PolicyDriver:
-    def __init__(self, path: str | Path):
+    """``intention``: read pedestrian intentions from this source instead of the training run's (a policy
+    trained on the ground truth, driven with what HGNN-MSTF recognises)."""
+
+    def __init__(self, path: str | Path, intention: str | None = None):
         from agents.scripts.utils import load_policy
 
         p = Path(path)
@@ -26,6 +29,15 @@ class PolicyDriver:
         self.actor, self.payload = load_policy(p)
         self.bev_pool = int(self.payload["bev_pool"])
         self.intention_obs = self.payload["intention_obs"] or None
+        if intention is not None:
+            if self.intention_obs is None:
+                raise ValueError(f"policy {p} was trained without intentions: it cannot read them from "
+                                 f"{intention!r}")
+            from agents.rl.intention import INTENTION_SOURCES
+
+            if intention not in INTENTION_SOURCES:
+                raise ValueError(f"unknown intention source {intention!r}; valid: {', '.join(INTENTION_SOURCES)}")
+            self.intention_obs = intention
         self._intent = None
         self._env = None
 

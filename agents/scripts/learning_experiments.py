@@ -104,12 +104,14 @@ def evaluate_policy(driver: str, task: str, seeds: list[int], cache: Path | None
     """Episodes under the leaderboard's rules (collisions do not end a route), except that a bus standing
     60 s with no red light ahead is ended as blocked (LB1.0 waits 180 s; RC is the same). With ``cache``,
     rows of the same driver file, task and seeds are read back instead of driven again."""
+    from agents.drivers.base import parse_policy_spec
     from unicve_sim.io import atomic_write_json
 
     key = {"driver": driver, "task": task, "seeds": seeds}
     if cache is not None and cache.exists():
         saved = json.loads(cache.read_text())
-        policy_file = Path(driver.split(":", 1)[1]) if driver.startswith("policy:") else None
+        policy = parse_policy_spec(driver)
+        policy_file = policy[0] if policy is not None else None
         fresh = policy_file is None or policy_file.stat().st_mtime <= saved.get("time", 0)
         if saved.get("key") == key and fresh:
             return saved["rows"]
