@@ -39,21 +39,22 @@ TOP_SPEED = 12.0  # the governor's
 
 # -- soak -------------------------------------------------------------------------------------------------
 def test_short_soak_passes_every_check(tmp_path):
-    """50 episodes in one process (49 short, 1 of bus_route), 30 steps each: every episode checked."""
+    """24 episodes in one process (23 short, 1 of bus_route), 30 steps each: every episode checked (each
+    short task and driver 3-4 times; `python -m bench.soak` runs the long one)."""
     out = tmp_path / "soak.json"
     log = tmp_path / "soak.jsonl"
-    rc = soak.main(["--episodes", "49", "--route-episodes", "1", "--max-steps", "30", "--warmup", "10",
+    rc = soak.main(["--episodes", "23", "--route-episodes", "1", "--max-steps", "30", "--warmup", "8",
                     "--json", str(out), "--log", str(log), "--quiet"])
     res = json.loads(out.read_text())
     assert res["failures"] == [] and rc == 0, res["failures"][:3]
-    assert res["episodes"] == 50 and res["complete"]
-    assert len(log.read_text().splitlines()) == 50
+    assert res["episodes"] == 24 and res["complete"]
+    assert len(log.read_text().splitlines()) == 24
     assert res["nan_observations"] == 0 and res["mujoco_warnings"] == {} and res["errors"] == 0
     assert res["rss_kb"]["growth"] <= 0.05
     assert {k.split("/")[0] for k in res["by_task_driver"]} == {*soak.SHORT_TASKS, soak.ROUTE_TASK}
     assert {k.split("/")[1] for k in res["by_task_driver"]} == set(soak.DRIVERS)
-    again = soak.summarize_log(str(log), 10, 0.05)  # a killed soak is summarised from its log alone
-    assert again["episodes"] == 50 and again["rss_kb"] == res["rss_kb"] and again["failed_episodes"] == 0
+    again = soak.summarize_log(str(log), 8, 0.05)  # a killed soak is summarised from its log alone
+    assert again["episodes"] == 24 and again["rss_kb"] == res["rss_kb"] and again["failed_episodes"] == 0
 
 
 def test_soak_checks_catch_what_they_look_for():
