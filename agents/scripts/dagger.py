@@ -301,9 +301,12 @@ def run(cfg: DaggerConfig, out: Path, command: str = "") -> dict[str, Any]:
     # hands its iterations to the pool in order, so no seed waits for another's iteration
     with worker_pool(min(cfg.workers, cfg.seeds), max_tasks_per_child=1) if parallel else nullcontext() as pool:
         submit = pool.submit if pool is not None else _run_now
-        with ThreadPoolExecutor(cfg.seeds) as seeds:
+        seeds = ThreadPoolExecutor(cfg.seeds)
+        try:
             chains = [seeds.submit(run_seed, cfg, s, out, clone, expert_frames, submit) for s in range(cfg.seeds)]
             curves = [c.result() for c in chains]
+        finally:  # never wait here for a seed's thread: on SIGTERM the pool must end its workers first
+            seeds.shutdown(wait=False, cancel_futures=True)
         finals = {f"dagger_seed{s}": rows[-1] for s, rows in enumerate(curves)}
         if cfg.test_bc:
             finals.update({f"bc_seed{s}": rows[0] for s, rows in enumerate(curves)})
