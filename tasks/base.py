@@ -141,7 +141,6 @@ class DrivingTask(composer.Task):
         self._on_route_cache: tuple[WorldState, tuple] | None = None
         self._step_contacts: set[int] = set()
         self._lamps_shown: np.ndarray | None = None  # the signal states the lamps show (model rgba)
-        self._route_speed_limits = [float(lane.speed_limit) for lane in self.route.lanes]
         self.substep_callbacks: list[Callable[[Any], None]] = []  # e.g. a video recorder
         self._add_observables()
         self.sensors = SensorSet(self, self.sensor_config, self.camera_rig)
@@ -476,7 +475,7 @@ class DrivingTask(composer.Task):
         w = self._world_for(physics)
         progress = (w.route_s - self.config.start_s) / self.route_length
         return np.array([w.ego_speed, w.ego_yaw_rate, w.ego_accel, w.route_d, w.heading_error,
-                         self._route_speed_limits[self.route.lane_index(w.route_s)], progress, *self._last_action],
+                         self.route.speed_limit(w.route_s), progress, *self._last_action],
                         np.float32)
 
     def _obs_route_ahead(self, physics) -> np.ndarray:

@@ -35,6 +35,8 @@ from unicve_sim.actions import ACTION_HIGH, ACTION_LOW
 #: rows of the ``pedestrian_intent`` observation, and how far a pedestrian may be to fill one
 INTENT_ROWS = 4
 INTENT_RANGE_M = 40.0
+#: the reward terms then the reward, in the order ``_step`` packs them into one tensor
+_REWARD_ENTRIES = (*TERM_NAMES, "reward")
 
 
 def action_spec() -> Bounded:
@@ -195,11 +197,13 @@ class UnicveEnv(EnvBase):
         action = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
         r = self.episode.step(action)
         out = self._observation(r.timestep)
-        out["reward_terms"] = {t: torch.tensor([r.terms[t]], dtype=torch.float32) for t in TERM_NAMES}
-        out["reward"] = torch.tensor([r.terms["reward"]], dtype=torch.float32)
-        out["terminated"] = torch.tensor([r.terminated])
-        out["truncated"] = torch.tensor([r.truncated])
-        out["done"] = torch.tensor([r.terminated or r.truncated])
+        # one tensor for the terms and the reward, one for the flags, each entry a (1,) view of them (a
+        # tensor per entry cost more than the rest of this method)
+        terms = torch.tensor([r.terms[t] for t in _REWARD_ENTRIES], dtype=torch.float32)
+        out["reward_terms"] = {t: terms[i:i + 1] for i, t in enumerate(TERM_NAMES)}
+        out["reward"] = terms[-1:]
+        flags = torch.tensor([r.terminated, r.truncated, r.terminated or r.truncated])
+        out["terminated"], out["truncated"], out["done"] = flags[0:1], flags[1:2], flags[2:3]
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _set_seed(self, seed: int | None) -> None:
@@ -264,7 +268,10 @@ class ObservationDriverPolicy:
         # the entries as (n, ...) arrays: a reshape of each, not of the tensordict (which costs as much as
         # the driver itself)
         bd = tensordict.batch_dims
-        obs_all = {k: tensordict.get(k).reshape(n, *tensordict.get(k).shape[bd:]).numpy() for k in self.keys}
+        obs_all = {}
+        for k in self.keys:
+            v = tensordict.get(k)
+            obs_all[k] = v.reshape(n, *v.shape[bd:]).numpy()
         init = tensordict.get("is_init", None)
         if init is not None:
             init = init.reshape(n).numpy()

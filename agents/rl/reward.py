@@ -170,7 +170,7 @@ class UnifiedReward:
         new = {t: counts.get(t, 0) - self._counts.get(t, 0) for t in _COUNTED}
         self._counts = counts
         speed = max(float(w.ego_speed), 0.0)
-        limit = float(task.route.speed_limit_at(w.route_s))
+        limit = task.route.speed_limit(w.route_s)
         ds = w.route_s - self._prev_s
         on_route = abs(w.route_d) <= task.config.on_route_half_width_m
 

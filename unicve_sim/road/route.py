@@ -31,6 +31,8 @@ class Route:
         self.path = Path(segs, name, tol=0.06)
         self.lane_s0 = np.concatenate([[0.0], np.cumsum([lane.length for lane in lanes])[:-1]])
         self._lane_s0_list = self.lane_s0.tolist()  # bisect on floats: a scalar lookup every step
+        self._speed_limits = np.array([lane.speed_limit for lane in lanes], dtype=float)
+        self._speed_limit_list = self._speed_limits.tolist()
         self.length = self.path.length
 
     def project(self, xy: np.ndarray, s_window: tuple[float, float] | None = None) -> FrenetPoint:
@@ -56,7 +58,11 @@ class Route:
     def speed_limit_at(self, s: np.ndarray | float) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         i = np.clip(np.searchsorted(self.lane_s0, s, side="right") - 1, 0, len(self.lanes) - 1)
-        return np.array([lane.speed_limit for lane in self.lanes])[i]
+        return self._speed_limits[i]
+
+    def speed_limit(self, s: float) -> float:
+        """The speed limit at one route ``s`` (a per-step scalar: no array round trip)."""
+        return self._speed_limit_list[self.lane_index(s)]
 
     def stop_lines(self) -> list[tuple[float, "object"]]:
         """(route s, StopLine) for each stop line on the route, in order."""
