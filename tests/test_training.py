@@ -37,6 +37,26 @@ def test_hypergraph_incidence_and_context_feature():
         NetworkConfig(top_n=4, knn_k=10)
 
 
+def test_intent_summary_and_bus_stop_reach_the_state_mlp():
+    from agents.rl.modules import ObservationEncoder
+
+    with pytest.raises(ValueError, match="intent_summary"):
+        NetworkConfig(intent_summary=True)
+    torch.manual_seed(0)
+    enc = ObservationEncoder(NetworkConfig(hidden=16, actor_feat=8, intention=True, intent_summary=True,
+                                           bus_stop=True))
+    assert enc.state[0].in_features == 10 + 20 + 4 + 4 + 2
+    obs = [torch.zeros(1, 10), torch.zeros(1, 20), torch.zeros(1, 4), torch.zeros(1, 8, 8), torch.zeros(1, 4)]
+    rows = torch.zeros(1, 4, 5)
+    rows[0, 1] = torch.tensor([1.0, 20.0, -5.0, 0.9, 0.0])
+    ghost = rows.clone()
+    ghost[0, 2] = torch.tensor([0.0, 10.0, -5.0, 1.0, 1.0])  # an empty row: its probabilities do not count
+    out = enc(*obs, rows)
+    assert torch.equal(out, enc(*obs, ghost)) and out.shape == (1, 16)
+    rows[0, 1, 3] = 0.1
+    assert not torch.equal(out, enc(*obs, rows))
+
+
 def test_bus_plan_follows_the_pedals_and_the_wheel():
     from agents.rl.objectives import bus_plan
 

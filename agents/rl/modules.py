@@ -40,8 +40,11 @@ INTENT_SCALE = (1.0, 50.0, 50.0, 1.0, 1.0)
 @dataclass(frozen=True)
 class NetworkConfig:
     """Sizes of the encoders and heads. ``bev``: CTX-HG on the BEV (needs the ``bev`` observation);
-    ``intention``: encode the ``pedestrian_intent`` observation; ``bus_stop``: the ``bus_stop_ahead``
-    observation (where the next bay is: without it a policy cannot know where a pickup counts)."""
+    ``intention``: encode the ``pedestrian_intent`` observation; ``intent_summary``: also feed the
+    highest P(pickup) and P(yield) of its rows straight into the state MLP (through the attention pool
+    alone a clone was seen to ignore them: a request decides between halting and driving on, and a gate
+    the state MLP sees directly is easier to learn); ``bus_stop``: the ``bus_stop_ahead`` observation
+    (where the next bay is: without it a policy cannot know where a pickup counts)."""
 
     hidden: int = 128
     actor_feat: int = 64
@@ -52,6 +55,7 @@ class NetworkConfig:
     knn_k: int = 10
     hg_layers: int = 2
     intention: bool = False
+    intent_summary: bool = False
     bus_stop: bool = False
 
     def __post_init__(self) -> None:
@@ -60,6 +64,8 @@ class NetworkConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkConfig.{name} must be an int >= 1, got {v!r}")
+        if self.intent_summary and not self.intention:
+            raise ValueError("NetworkConfig.intent_summary needs intention=True (the pedestrian_intent rows)")
         if self.knn_k > self.top_n:
             raise ValueError(f"NetworkConfig.knn_k ({self.knn_k}) must not exceed top_n ({self.top_n})")
 
@@ -197,7 +203,7 @@ class ObservationEncoder(nn.Module):
         h = config.hidden
         self.register_buffer("ego_scale", torch.tensor(EGO_SCALE), persistent=False)
         self.register_buffer("bus_stop_scale", torch.tensor(BUS_STOP_SCALE), persistent=False)
-        self.state = mlp(10 + 20 + 4 + (4 if config.bus_stop else 0), h, h)
+        self.state = mlp(10 + 20 + 4 + (4 if config.bus_stop else 0) + (2 if config.intent_summary else 0), h, h)
         self.actors = SetEncoder(8, config.actor_feat, h, ACTOR_SCALE)
         width = h + config.actor_feat
         if config.intention:
@@ -216,11 +222,14 @@ class ObservationEncoder(nn.Module):
         if self.config.bus_stop:
             state.append(extra[k] / self.bus_stop_scale)
             k += 1
+        intent = extra[k] if self.config.intention else None
+        k += int(intent is not None)
+        if self.config.intent_summary:
+            state.append((intent[..., 3:5] * intent[..., :1]).amax(-2))  # present rows' highest P(pickup), P(yield)
         s = self.state(torch.cat(state, -1))
         parts = [s, self.actors(actors, s)]
-        if self.config.intention:
-            parts.append(self.intent(extra[k], s))
-            k += 1
+        if intent is not None:
+            parts.append(self.intent(intent, s))
         if self.config.bev:
             bev = extra[k]
             if bev.dtype == torch.uint8:

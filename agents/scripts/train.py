@@ -560,6 +560,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--knn-k", type=int, default=d.network.knn_k, help="CTX-HG hyperedge size K")
     p.add_argument("--intention-obs", choices=INTENTION_SOURCES, default=None,
                    help="give the policy pedestrians' intentions (ground truth, or HGNN-MSTF)")
+    p.add_argument("--intent-summary", action="store_true",
+                   help="with --intention-obs: the highest P(pickup), P(yield) straight into the state MLP too")
     p.add_argument("--bus-stop-obs", action="store_true",
                    help="give the policy the next bus bay (bus_stop_ahead: where a pickup can count)")
     p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
@@ -592,7 +594,8 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(a: argparse.Namespace) -> TrainConfig:
     from agents.rl.modules import NetworkConfig
 
-    net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None, bus_stop=a.bus_stop_obs)
+    net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None,
+                        intent_summary=a.intent_summary, bus_stop=a.bus_stop_obs)
     return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
