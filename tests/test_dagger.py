@@ -150,6 +150,18 @@ def test_tiny_dagger_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert res["summary"][0]["algo"] == "dagger" and res["summary"][0]["iteration"] == 1
     assert "| dagger (iteration 1" in (docs / "results.md").read_text()
 
+    # the same aggregate, another network: iteration 1's data retrained with the intention gate
+    from agents.scripts import dagger_retrain
+
+    assert dagger_retrain.main(["--run", str(out), "--iteration", "1", "--out", str(tmp_path / "gate"),
+                                "--intent-summary"]) == 0
+    gate = json.loads((tmp_path / "gate" / "results.json").read_text())
+    assert gate["network"]["intent_summary"] and gate["seeds"][0]["bc_data"] == rows[1]["bc_data"]
+    assert gate["seeds"][0]["trained_frames"] == rows[1]["trained_frames"]
+    assert gate["seeds"][0]["iteration_validation"] == rows[1]["validation"]
+    with pytest.raises(SystemExit):
+        dagger_retrain.main(["--run", str(out), "--iteration", "2", "--out", str(tmp_path / "x")])
+
     def must_not_run(*a, **k):
         raise AssertionError("a finished step ran again")
 
