@@ -197,8 +197,8 @@ class UnicveEnv(EnvBase):
         action = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
         r = self.episode.step(action)
         out = self._observation(r.timestep)
-        # one tensor for the terms and the reward, one for the flags, each entry a (1,) view of them (a
-        # tensor per entry cost more than the rest of this method)
+        # one tensor for the terms and the reward, one for the flags, each entry a (1,) view of them
+        # (two tensor constructions a step instead of eight)
         terms = torch.tensor([r.terms[t] for t in _REWARD_ENTRIES], dtype=torch.float32)
         out["reward_terms"] = {t: terms[i:i + 1] for i, t in enumerate(TERM_NAMES)}
         out["reward"] = terms[-1:]
