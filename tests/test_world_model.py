@@ -254,6 +254,42 @@ def test_forward_equals_the_written_out_model(data_dir):
             torch.testing.assert_close(probs, torch.softmax(_written_out(m, b, use_plan)[2], -1), rtol=1e-5, atol=1e-5)
 
 
+def test_scenes_grouped_into_one_attention_problem_stay_apart(data_dir):
+    """Several scenes share one block-diagonal self-attention problem (``scene_groups``): each scene's
+    prediction is what it gets alone in its batch, and a changed parameter or dtype refreshes the folded
+    weights inference caches."""
+    from agents.data.store import load_dataset
+    from agents.world_model.model import scene_groups
+
+    assert scene_groups(64, 6) == 4 and scene_groups(64, 9) == 2 and scene_groups(6, 5) == 2
+    assert scene_groups(7, 3) == 1 and scene_groups(8, 3) == 8
+    ds = load_dataset(data_dir / "cf")
+    b = gather_windows(ds.transitions, ds.map, window_starts(ds.transitions)[:8], WindowConfig(agents=4, map_tokens=8))
+    b = {k: v.double() if v.is_floating_point() else v for k, v in b.items()}
+    b["valid"][1:, 1] = False
+    b["valid"][3, 2:] = False
+    b["valid"][5, :] = torch.tensor([True, True, True, True])
+    with torch.random.fork_rng():
+        torch.manual_seed(2)
+        m = JTPWM(ModelConfig(d_model=16, layers=2, heads=4, modes=3)).double()
+        for p in m.loc_head.parameters():
+            torch.nn.init.normal_(p, std=0.1)
+    plan = torch.tensor([True, False] * 4)
+    with torch.no_grad():
+        loc, probs = m.predict(b, plan)  # 8 scenes of up to 5 keys: 4 scenes a problem
+        for i in range(8):
+            one = {k: v[i: i + 1] for k, v in b.items()}
+            l1, p1 = m.predict(one, plan[i: i + 1])
+            torch.testing.assert_close(loc[i: i + 1], l1, rtol=1e-9, atol=1e-9)
+            torch.testing.assert_close(probs[i: i + 1], p1, rtol=1e-9, atol=1e-9)
+        m.mode.weight.add_(0.5)  # a folded weight changed in place: the cache must see it
+        loc, probs = m.predict(b, plan)
+        torch.testing.assert_close(probs, _written_out(m, b, plan)[2].softmax(-1))
+        m.float()  # a dtype change swaps every parameter's data
+        b32 = {k: v.float() if v.is_floating_point() else v for k, v in b.items()}
+        torch.testing.assert_close(m.predict(b32, plan)[0], loc.float(), rtol=1e-4, atol=1e-4)
+
+
 def test_temperature_is_fitted_and_applied(data_dir, tmp_path):
     from agents.world_model.calibrate import calibrate_checkpoints, cross_entropy, fit_temperature
 
