@@ -386,6 +386,7 @@ DELEGATED = [
     ("data", "agents.data.cli", "recorded driving datasets: `data collect --task T --out DIR` | info"),
     ("world-model", "agents.world_model.cli", "joint trajectory prediction world model (JTPWM): train | eval | plot"),
     ("train", "agents.scripts.train", "train a driving policy with torchrl: --algo unicve | sac | bc"),
+    ("evaluate", "agents.scripts.evaluate", "drivers on held-out seeds of the five scenario tasks and bus_route"),
     ("skeletons", "unicve_sim.cli_skeletons", "skeleton datasets: `skeletons generate --out DIR --samples N`"),
 ]
 

@@ -137,9 +137,21 @@ def _drive(driver: str, task: str, seeds: list[int]) -> list[dict[str, Any]]:
         rows.append({"seed": s, "route_completion": res.route_completion, "driving_score": res.driving_score,
                      "extended_driving_score": res.extended_driving_score, "return": float(td["next", "reward"].sum()),
                      "collisions": sum(n for k, n in inf.items() if k.startswith("collision")),
-                     "completed": res.status.value == "completed", "status": res.status.value, "infractions": inf})
+                     "completed": res.status.value == "completed", "status": res.status.value, "infractions": inf,
+                     "scenarios": scenario_events(env.last_record.meta)})
     env.close()
     return rows
+
+
+#: what each pedestrian scenario's monitor reports that the tables count (``meta["scenarios"][name]``)
+SCENARIO_EVENTS = {"bus_stop": ("requests", "pickups", "missed_pickups"),
+                   "crosswalk": ("yield_required", "yield_failures")}
+
+
+def scenario_events(meta: dict) -> dict[str, dict[str, Any]]:
+    """The pickups and yields of one episode record, per scenario the route held."""
+    return {name: {k: sc.get(f"event_{k}") for k in SCENARIO_EVENTS[name]}
+            for name, sc in (meta.get("scenarios") or {}).items() if name in SCENARIO_EVENTS}
 
 
 def _mean_std(rows: list[dict], key: str) -> tuple[float, float]:
