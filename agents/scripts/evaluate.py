@@ -17,7 +17,6 @@ or validation run draws from. Each (spec, task) runs in its own worker process a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -132,20 +131,22 @@ def _ratio(counts: dict[str, float | None], num: str, den: str) -> str:
 
 
 def markdown(cells: list[dict[str, Any]], command: str) -> str:
+    legend = ("Rules of the learning tables: collisions do not end an episode, 60 s standing with no red light "
+              "ahead ends it as blocked. Mean (spread): the spread is over the training seeds for a learned "
+              "policy with several, else over the episodes. Pickups and yields are summed over every episode "
+              "of every training seed; a yield is kept when an episode that required one had no yield "
+              "failure.")
     lines = ["# Drivers on held-out seeds: the five scenario tasks and bus_route", "",
-             f"Made by `{command}`.", "",
-             "Rules of the learning tables: collisions do not end an episode, 60 s standing with no red light "
-             "ahead ends it as blocked. Mean (spread): the spread is over the training seeds for a learned "
-             "policy with several, else over the episodes. Pickups and yields are summed over every episode "
-             "of every training seed; a yield is kept when an episode that required one had no yield "
-             "failure.", "",
+             f"Made by `{command}`.", "", legend, "",
              "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    def ms(c: dict[str, Any], k: str, digits: int = 1, scale: float = 1.0) -> str:
+        return f"{scale * c[k]:.{digits}f} ({scale * c[k + '_std']:.{digits}f})"
+
     for c in cells:
-        def ms(k: str, digits: int = 1, scale: float = 1.0) -> str:
-            return f"{scale * c[k]:.{digits}f} ({scale * c[k + '_std']:.{digits}f})"
         lines.append("| " + " | ".join([
-            c["driver"], c["task"], str(len(c["specs"])), str(c["episodes"]), ms("route_completion"),
-            ms("driving_score"), ms("extended_driving_score"), ms("collisions", 2), ms("completed", 0, 100.0) + " %",
+            c["driver"], c["task"], str(len(c["specs"])), str(c["episodes"]), ms(c, "route_completion"),
+            ms(c, "driving_score"), ms(c, "extended_driving_score"), ms(c, "collisions", 2),
+            ms(c, "completed", 0, 100.0) + " %",
             _ratio(c["counts"], "bus_stop.pickups", "bus_stop.requests"),
             _ratio(c["counts"], "crosswalk.yields_kept", "crosswalk.yield_required")]) + " |")
     return "\n".join(lines) + "\n"
