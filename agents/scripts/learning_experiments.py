@@ -138,7 +138,11 @@ def _drive(driver: str, task: str, seeds: list[int]) -> list[dict[str, Any]]:
                      "extended_driving_score": res.extended_driving_score, "return": float(td["next", "reward"].sum()),
                      "collisions": sum(n for k, n in inf.items() if k.startswith("collision")),
                      "completed": res.status.value == "completed", "status": res.status.value, "infractions": inf,
-                     "scenarios": scenario_events(env.last_record.meta)})
+                     "scenarios": scenario_events(env.last_record.meta),
+                     # where the penalised infractions happened (the leaderboard's types and the extensions)
+                     "where": [{"type": i.type.value, "time_s": round(i.time_s, 2), "x": round(i.position[0], 1),
+                                "y": round(i.position[1], 1), "actor": i.actor_name}
+                               for i in env.last_record.infractions if not i.type.is_event]})
     env.close()
     return rows
 
