@@ -58,10 +58,16 @@ def markdown_report(out: dict) -> str:
               f"{m['python']}, {m['platform']}."),
              "Load average (1, 5, 15 min) at start " + ", ".join(f"{x:.1f}" for x in load.get("start", []))
              + " and end " + ", ".join(f"{x:.1f}" for x in load.get("end", [])) + " (a shared machine).",
-             "Versions: " + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v) + ".", "",
-             "## Targets", "",
-             markdown_table(out["targets"], ["section", "target", "measured", "bar", "met"]) if out["targets"]
-             else "(none)"]
+             "Versions: " + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v) + "."]
+    for u in out.get("updates", []):
+        la = u.get("load_average", {})
+        lines.append(f"Rerun on {u['machine']['time']} (`--update`), replacing section(s) "
+                     f"{', '.join(u['sections'])}: load average at start "
+                     + ", ".join(f"{x:.1f}" for x in la.get("start", [])) + ".")
+    lines += ["",
+              "## Targets", "",
+              markdown_table(out["targets"], ["section", "target", "measured", "bar", "met"]) if out["targets"]
+              else "(none)"]
     env = out["sections"].get("env", {})
     if env.get("tasks"):
         from bench.bench_env import TASK_COLS
@@ -118,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu", type=int, default=0,
                    help="pin the run to this core, as the targets are per core (default: %(default)s)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the run to one core (default: pinned)")
+    p.add_argument("--update", action="store_true",
+                   help="with --json: keep the sections the file already holds and replace only those run now "
+                        "(each rerun is listed in the file's `updates`)")
     p.add_argument("--markdown", metavar="PATH",
                    help="also write the tables as markdown here, e.g. docs/bench/results.md (default: none)")
     return p
@@ -128,6 +137,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     p = build_parser()
     a = p.parse_args(argv)
+    previous = None
+    if a.update:
+        if not a.json:
+            p.error("--update needs --json PATH (the results file to update)")
+        if Path(a.json).exists():
+            from unicve_sim.io import read_json
+
+            previous = read_json(a.json, "benchmark results")
     if not a.no_pin and hasattr(os, "sched_getaffinity") and a.cpu not in os.sched_getaffinity(0):
         p.error(f"--cpu {a.cpu} is not a core this process may run on: {sorted(os.sched_getaffinity(0))}")
     if not a.no_pin and hasattr(os, "sched_setaffinity"):
@@ -156,8 +173,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         out["sections"][name] = res
         for t in res.get("targets", []):
             targets.append({"section": name, **t})
-    out["targets"] = targets
     out["load_average"]["end"] = list(os.getloadavg())
+    if previous is not None:  # the earlier run's sections and header stand; this run is one more update
+        run = {"sections": list(out["sections"]), "machine": out["machine"], "quick": a.quick,
+               "load_average": out["load_average"]}
+        out = {**previous, "sections": {**previous.get("sections", {}), **out["sections"]},
+               "updates": [*previous.get("updates", []), run]}
+        targets = [{"section": n, **t} for n, r in out["sections"].items() for t in r.get("targets", [])]
+    out["targets"] = targets
     print("\n## targets\n")
     print(markdown_table(targets, ["section", "target", "measured", "bar", "met"]) if targets else "(none)")
     failed = [n for n, r in out["sections"].items() if r.get("status") != "ok"]
