@@ -69,3 +69,16 @@ def test_recognised_latched_runs_in_the_bus_stop_scenario():
         env.step(np.array([0.3, 0.0, 0.0]))
     for before, after in zip(peaks, peaks[1:]):  # never below an earlier peak
         assert all(after[k][0] >= v[0] and after[k][1] >= v[1] for k, v in before.items())
+
+
+def test_every_door_names_a_bad_intention_source_the_same_way():
+    from agents.data.collect import CollectConfig
+    from agents.drivers.base import parse_policy_spec
+    from agents.scripts.config import TrainConfig
+
+    doors = [lambda: make_intention("psychic"), lambda: parse_policy_spec("policy+psychic:x.pt"),
+             lambda: CollectConfig("crosswalk_yield", intention="psychic"),
+             lambda: TrainConfig(intention_obs="psychic")]
+    for door in doors:
+        with pytest.raises(ValueError, match="unknown intention source 'psychic'; valid: ground_truth"):
+            door()

@@ -79,11 +79,10 @@ class CollectConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps!r}")
         if not (np.isfinite(self.expert_prob) and 0.0 <= self.expert_prob <= 1.0):
             raise ValueError(f"expert_prob must be a probability in [0, 1], got {self.expert_prob!r}")
-        from agents.rl.intention import INTENTION_SOURCES
+        from agents.rl.intention import check_intention_source
 
-        if self.intention is not None and self.intention not in INTENTION_SOURCES:
-            raise ValueError(f"intention must be None or one of {', '.join(INTENTION_SOURCES)}, "
-                             f"got {self.intention!r}")
+        if self.intention is not None:
+            check_intention_source(self.intention, "CollectConfig.intention")
         if self.stall_s is not None and not (np.isfinite(self.stall_s) and self.stall_s > 0):
             raise ValueError(f"stall_s must be None or a finite number of seconds > 0, got {self.stall_s!r}")
         if self.executor is None:

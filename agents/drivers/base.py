@@ -47,12 +47,10 @@ def parse_policy_spec(spec: str) -> tuple[Path, str | None] | None:
         return None
     if head == "policy":
         return Path(path), None
-    from agents.rl.intention import INTENTION_SOURCES
+    from agents.rl.intention import check_intention_source
 
     source = head[len("policy+"):]
-    if source not in INTENTION_SOURCES:
-        raise ValueError(f"driver {spec!r}: unknown intention source {source!r}; valid: "
-                         f"{', '.join(INTENTION_SOURCES)}")
+    check_intention_source(source, f"driver {spec!r}")
     return Path(path), source
 
 

@@ -33,10 +33,9 @@ class PolicyDriver:
             if self.intention_obs is None:
                 raise ValueError(f"policy {p} was trained without intentions: it cannot read them from "
                                  f"{intention!r}")
-            from agents.rl.intention import INTENTION_SOURCES
+            from agents.rl.intention import check_intention_source
 
-            if intention not in INTENTION_SOURCES:
-                raise ValueError(f"unknown intention source {intention!r}; valid: {', '.join(INTENTION_SOURCES)}")
+            check_intention_source(intention, f"policy {p}")
             self.intention_obs = intention
         self._intent = None
         self._env = None

@@ -169,14 +169,19 @@ class LatchedIntention:
 INTENTION_SOURCES = ("ground_truth", "recognised", "recognised_latched")
 
 
+def check_intention_source(name: object, what: str) -> None:
+    """A ValueError naming ``what`` and the bad value unless ``name`` is one of ``INTENTION_SOURCES``."""
+    if name not in INTENTION_SOURCES:
+        raise ValueError(f"{what}: unknown intention source {name!r}; valid: {', '.join(INTENTION_SOURCES)}")
+
+
 def make_intention(name: str, range_m: float = 8.0):
     if name == "ground_truth":
         return GroundTruthIntention(range_m)
     if name == "recognised":
         return RecognisedIntention(range_m)
-    if name == "recognised_latched":
-        return LatchedIntention(RecognisedIntention(range_m))
-    raise ValueError(f"unknown intention source {name!r}; valid: {', '.join(INTENTION_SOURCES)}")
+    check_intention_source(name, "make_intention")
+    return LatchedIntention(RecognisedIntention(range_m))
 
 
 __all__ = [

@@ -126,11 +126,10 @@ class TrainConfig:
             if not 1 <= n < self.batch_size:
                 raise ValueError(f"TrainConfig.demo_ratio = {r!r} of batch_size {self.batch_size} gives {n} expert "
                                  f"transitions: both shares of a batch need at least one")
-        from agents.rl.intention import INTENTION_SOURCES
+        from agents.rl.intention import check_intention_source
 
-        if self.intention_obs is not None and self.intention_obs not in INTENTION_SOURCES:
-            raise ValueError(f"TrainConfig.intention_obs must be None or one of {', '.join(INTENTION_SOURCES)}, "
-                             f"got {self.intention_obs!r}")
+        if self.intention_obs is not None:
+            check_intention_source(self.intention_obs, "TrainConfig.intention_obs")
         if self.network.intention != (self.intention_obs is not None):
             raise ValueError("TrainConfig.network.intention must be set exactly when intention_obs is")
         m = self.max_episode_steps
