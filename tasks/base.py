@@ -24,7 +24,7 @@ from dm_env import specs
 from unicve_sim.actions import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, validate_action
 from unicve_sim.behaviours.prediction import DEFAULT_TIMES, constant_velocity, path_conflicts, swept_extra
 from unicve_sim.behaviours.traffic import EgoGeometry, TrafficConfig, TrafficController
-from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP
+from unicve_sim.constants import CONTROL_TIMESTEP, PHYSICS_TIMESTEP, Semantic
 from unicve_sim.entities.arena import TownArena
 from unicve_sim.entities.car import CarSpec, Fleet
 from unicve_sim.entities.minibus import Minibus, MinibusSpec
@@ -48,6 +48,17 @@ STOP_LINE_HORIZON_M = 100.0
 #: view until the bus's rear has passed its end (so the distances go negative while the bus stands in it).
 BUS_STOP_HORIZON_M = 100.0
 NO_BUS_STOP = (0.0, BUS_STOP_HORIZON_M, BUS_STOP_HORIZON_M, 0.0)
+#: The ``oncoming_ahead`` observable: the nearest vehicle driving against the route in the lane to its
+#: left, ahead of the bus front within this many metres along the route, [present, gap from the bus
+#: front to the vehicle's near end, its speed toward the bus, its lateral offset from the route centre].
+#: Farther than the actors' 60 m because the decision to use the opposite lane needs it: the narrow
+#: road's pass takes ~15 s, in which a car at 7 m/s covers over 100 m.
+ONCOMING_HORIZON_M = 150.0
+NO_ONCOMING = (0.0, ONCOMING_HORIZON_M, 0.0, 0.0)
+#: how far left of the route centre (m) a vehicle counts as in the opposite lane, and how far off the
+#: route's heading it must point (rad) to count as driving against it
+ONCOMING_D_M = (1.0, 6.0)
+ONCOMING_MIN_HEADING = 2.0 * np.pi / 3.0
 #: The ``actors`` observable: this many nearest actors within ACTOR_RANGE_M, rows
 #: [present, x, y, yaw, vx, vy, length, width] in the ego frame (velocity relative to the bus).
 ACTOR_SLOTS = 8
@@ -447,6 +458,7 @@ class DrivingTask(composer.Task):
             "stop_line_ahead": observable.Generic(self._obs_stop_line),
             "actors": observable.Generic(self._obs_actors),
             "bus_stop_ahead": observable.Generic(self._obs_bus_stop),
+            "oncoming_ahead": observable.Generic(self._obs_oncoming),
         }
         for o in obs.values():
             o.enabled = True
@@ -507,6 +519,33 @@ class DrivingTask(composer.Task):
                     break
                 return np.array([1.0, s0 - front, min(s1 - front, BUS_STOP_HORIZON_M), bs.bay_offset], np.float32)
         return np.array(NO_BUS_STOP, np.float32)
+
+    def _obs_oncoming(self, physics) -> np.ndarray:
+        """The nearest vehicle coming toward the bus in the opposite lane (see ``ONCOMING_HORIZON_M``):
+        what a driver looks down the road for before pulling out to pass."""
+        w = self._world_for(physics)
+        if w.n_actors == 0:
+            return np.array(NO_ONCOMING, np.float32)
+        x, y, _ = w.ego_pose
+        reach = ONCOMING_HORIZON_M + 20.0
+        near = (w.actor_kind == int(Semantic.VEHICLE)) & \
+            (np.abs(w.actor_pose[:, 0] - x) < reach) & (np.abs(w.actor_pose[:, 1] - y) < reach)
+        idx = np.flatnonzero(near)
+        if len(idx) == 0:
+            return np.array(NO_ONCOMING, np.float32)
+        front = w.route_s + self.bus.spec.wheelbase + self.bus.spec.front_overhang
+        f = self.route.project(w.actor_pose[idx, :2], s_window=(max(0.0, w.route_s - 10.0), w.route_s + reach))
+        half = 0.5 * w.actor_size[idx, 0]
+        gap = f.s - half - front
+        heading = self.route.pose_at(np.clip(f.s, 0.0, self.route.length))[:, 2]
+        off = np.abs(np.mod(w.actor_pose[idx, 2] - heading + np.pi, 2 * np.pi) - np.pi)
+        toward = -(w.actor_velocity[idx, 0] * np.cos(heading) + w.actor_velocity[idx, 1] * np.sin(heading))
+        ok = (gap > -half) & (gap <= ONCOMING_HORIZON_M) & (f.d > ONCOMING_D_M[0]) & (f.d < ONCOMING_D_M[1]) \
+            & (off > ONCOMING_MIN_HEADING)
+        if not ok.any():
+            return np.array(NO_ONCOMING, np.float32)
+        k = np.flatnonzero(ok)[np.argmin(gap[ok])]
+        return np.array([1.0, max(gap[k], 0.0), toward[k], f.d[k]], np.float32)
 
     def _obs_actors(self, physics) -> np.ndarray:
         """The ACTOR_SLOTS nearest actors within ACTOR_RANGE_M, nearest first, in the ego frame:

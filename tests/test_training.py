@@ -57,6 +57,19 @@ def test_intent_summary_and_bus_stop_reach_the_state_mlp():
     assert not torch.equal(out, enc(*obs, rows))
 
 
+def test_oncoming_reaches_the_state_mlp_in_its_key_order():
+    from agents.rl.modules import ObservationEncoder
+
+    cfg = NetworkConfig(hidden=16, actor_feat=8, bus_stop=True, oncoming=True)
+    assert cfg.in_keys()[4:6] == ["bus_stop_ahead", "oncoming_ahead"]
+    torch.manual_seed(0)
+    enc = ObservationEncoder(cfg)
+    assert enc.state[0].in_features == 10 + 20 + 4 + 4 + 4
+    obs = [torch.zeros(1, 10), torch.zeros(1, 20), torch.zeros(1, 4), torch.zeros(1, 8, 8), torch.zeros(1, 4)]
+    far, near = torch.tensor([[0.0, 150.0, 0.0, 0.0]]), torch.tensor([[1.0, 90.0, 7.0, 3.0]])
+    assert not torch.equal(enc(*obs, far), enc(*obs, near))
+
+
 def test_bus_plan_follows_the_pedals_and_the_wheel():
     from agents.rl.objectives import bus_plan
 

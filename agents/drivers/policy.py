@@ -67,6 +67,8 @@ class PolicyDriver:
         keys = ["ego_state", "route_ahead", "stop_line_ahead", "actors"]
         if net.get("bus_stop"):
             keys.append("bus_stop_ahead")
+        if net.get("oncoming"):
+            keys.append("oncoming_ahead")
         td = {k: torch.as_tensor(np.asarray(obs[k], np.float32)) for k in keys}
         if net.get("bev"):
             bev = torch.as_tensor(np.asarray(obs["bev"], np.float32))

@@ -33,6 +33,8 @@ EGO_SCALE = (12.0, 1.0, 5.0, 4.0, 1.0, 12.0, 1.0, 1.0, 1.0, 1.0)
 ACTOR_SCALE = (1.0, 50.0, 50.0, 3.1416, 10.0, 10.0, 10.0, 5.0)
 #: divide each bus_stop_ahead column by this: present, bay start - front, bay end - front, lateral offset
 BUS_STOP_SCALE = (1.0, 50.0, 50.0, 4.0)
+#: divide each oncoming_ahead column by this: present, gap from the bus front, speed toward the bus, offset
+ONCOMING_SCALE = (1.0, 50.0, 10.0, 4.0)
 #: pedestrian_intent rows: present, x, y, P(pickup), P(yield)
 INTENT_SCALE = (1.0, 50.0, 50.0, 1.0, 1.0)
 
@@ -44,7 +46,9 @@ class NetworkConfig:
     highest P(pickup) and P(yield) of its rows straight into the state MLP (through the attention pool
     alone a clone was seen to ignore them: a request decides between halting and driving on, and a gate
     the state MLP sees directly is easier to learn); ``bus_stop``: the ``bus_stop_ahead`` observation
-    (where the next bay is: without it a policy cannot know where a pickup counts)."""
+    (where the next bay is: without it a policy cannot know where a pickup counts); ``oncoming``: the
+    ``oncoming_ahead`` observation (the nearest car coming in the opposite lane out to 150 m: the narrow
+    road's pass needs more than the actors' 60 m)."""
 
     hidden: int = 128
     actor_feat: int = 64
@@ -57,6 +61,7 @@ class NetworkConfig:
     intention: bool = False
     intent_summary: bool = False
     bus_stop: bool = False
+    oncoming: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -76,6 +81,8 @@ class NetworkConfig:
         keys = [*STATE_KEYS, "actors"]
         if self.bus_stop:
             keys.append("bus_stop_ahead")
+        if self.oncoming:
+            keys.append("oncoming_ahead")
         if self.intention:
             keys.append("pedestrian_intent")
         if self.bev:
@@ -203,7 +210,9 @@ class ObservationEncoder(nn.Module):
         h = config.hidden
         self.register_buffer("ego_scale", torch.tensor(EGO_SCALE), persistent=False)
         self.register_buffer("bus_stop_scale", torch.tensor(BUS_STOP_SCALE), persistent=False)
-        self.state = mlp(10 + 20 + 4 + (4 if config.bus_stop else 0) + (2 if config.intent_summary else 0), h, h)
+        self.register_buffer("oncoming_scale", torch.tensor(ONCOMING_SCALE), persistent=False)
+        width_in = 10 + 20 + 4 + 4 * config.bus_stop + 4 * config.oncoming + 2 * config.intent_summary
+        self.state = mlp(width_in, h, h)
         self.actors = SetEncoder(8, config.actor_feat, h, ACTOR_SCALE)
         width = h + config.actor_feat
         if config.intention:
@@ -221,6 +230,9 @@ class ObservationEncoder(nn.Module):
         k = 0
         if self.config.bus_stop:
             state.append(extra[k] / self.bus_stop_scale)
+            k += 1
+        if self.config.oncoming:
+            state.append(extra[k] / self.oncoming_scale)
             k += 1
         intent = extra[k] if self.config.intention else None
         k += int(intent is not None)

@@ -82,6 +82,7 @@ class DaggerConfig:
     stall_s: float | None = 30.0  # a DAgger episode ends after the bus stood this long with no red ahead
     teacher: str = "expert"  # the driver that labels the DAgger episodes (expert_on_request: see dagger.md)
     bus_stop_obs: bool = True  # the policies see the next bus bay (bus_stop_ahead)
+    oncoming_obs: bool = False  # the policies see the nearest car coming in the opposite lane (oncoming_ahead)
     intent_summary: bool = False  # NetworkConfig.intent_summary (with intention_obs)
 
     def __post_init__(self) -> None:
@@ -145,7 +146,8 @@ class DaggerConfig:
                            checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
                            network=NetworkConfig(intention=self.intention_obs is not None,
-                                                 intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs))
+                                                 intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
+                                                 oncoming=self.oncoming_obs))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -158,6 +160,7 @@ class DaggerConfig:
         d.setdefault("teacher", "expert")
         d.setdefault("bus_stop_obs", False)  # runs from before the bus_stop_ahead observation
         d.setdefault("intent_summary", False)
+        d.setdefault("oncoming_obs", False)
         return cls(**d)
 
 
@@ -471,6 +474,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "once the hail is made)")
     p.add_argument("--no-bus-stop-obs", dest="bus_stop_obs", action="store_false",
                    help="policies without the next bus bay (bus_stop_ahead), as before it existed")
+    p.add_argument("--oncoming-obs", action="store_true",
+                   help="policies see the nearest car coming in the opposite lane out to 150 m (oncoming_ahead)")
     p.add_argument("--intent-summary", action="store_true",
                    help="with --intention-obs: the highest P(pickup), P(yield) straight into the state MLP too")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
@@ -489,7 +494,8 @@ def main(argv: list[str] | None = None) -> int:
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
-                           bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary)
+                           bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
+                           oncoming_obs=a.oncoming_obs)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

@@ -57,6 +57,8 @@ def init_lazy_modules(cfg: TrainConfig, actor, qvalue) -> None:
                      "stop_line_ahead": torch.zeros(1, 4), "actors": torch.zeros(1, 8, 8)}, [1])
     if n.bus_stop:
         td["bus_stop_ahead"] = torch.zeros(1, 4)
+    if n.oncoming:
+        td["oncoming_ahead"] = torch.zeros(1, 4)
     if n.intention:
         td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
     if n.bev:
