@@ -526,10 +526,12 @@ class DrivingTask(composer.Task):
         w = self._world_for(physics)
         if w.n_actors == 0:
             return np.array(NO_ONCOMING, np.float32)
-        x, y, _ = w.ego_pose
+        x, y, yaw = w.ego_pose
         reach = ONCOMING_HORIZON_M + 20.0
-        near = (w.actor_kind == int(Semantic.VEHICLE)) & \
-            (np.abs(w.actor_pose[:, 0] - x) < reach) & (np.abs(w.actor_pose[:, 1] - y) < reach)
+        dx, dy = w.actor_pose[:, 0] - x, w.actor_pose[:, 1] - y
+        # cheap filters before the route projection: vehicles near, not behind, not pointing the bus's way
+        near = (w.actor_kind == int(Semantic.VEHICLE)) & (np.abs(dx) < reach) & (np.abs(dy) < reach) \
+            & (dx * np.cos(yaw) + dy * np.sin(yaw) > -20.0) & (np.cos(w.actor_pose[:, 2] - yaw) < 0.0)
         idx = np.flatnonzero(near)
         if len(idx) == 0:
             return np.array(NO_ONCOMING, np.float32)
