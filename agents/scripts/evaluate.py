@@ -177,7 +177,7 @@ def run(rows: Sequence[DriverRow], task_names: Sequence[str], episodes: int, rou
 def main(argv: Sequence[str] | None = None) -> int:
     from unicve_sim.io import atomic_write_json, atomic_write_text
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = argparse.ArgumentParser(prog="unicve-sim evaluate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--driver", action="append", required=True,
                    help="NAME=SPEC[,SPEC...] (several specs: a policy's training seeds) or SPEC; repeatable")
