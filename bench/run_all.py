@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-pin", action="store_true", help="do not pin the run to one core (default: pinned)")
     p.add_argument("--update", action="store_true",
                    help="with --json: keep the sections the file already holds and replace only those run now "
-                        "(each rerun is listed in the file's `updates`)")
+                        "(each rerun is listed in the file's `updates`; default: the file is written anew)")
     p.add_argument("--markdown", metavar="PATH",
                    help="also write the tables as markdown here, e.g. docs/bench/results.md (default: none)")
     return p
