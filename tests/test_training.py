@@ -70,6 +70,22 @@ def test_oncoming_reaches_the_state_mlp_in_its_key_order():
     assert not torch.equal(enc(*obs, far), enc(*obs, near))
 
 
+def test_without_last_action_the_encoder_ignores_the_last_pedals_and_wheel():
+    from agents.rl.modules import ObservationEncoder
+    from agents.scripts.dagger import DaggerConfig
+
+    torch.manual_seed(0)
+    with_last = ObservationEncoder(NetworkConfig(hidden=16, actor_feat=8))
+    without = ObservationEncoder(NetworkConfig(hidden=16, actor_feat=8, last_action=False))
+    assert without.state[0].in_features == with_last.state[0].in_features - 3
+    rest = [torch.zeros(1, 20), torch.zeros(1, 4), torch.zeros(1, 8, 8)]
+    braking, throttling = torch.zeros(1, 10), torch.zeros(1, 10)
+    braking[0, 8], throttling[0, 7] = 1.0, 1.0  # ego_state's last brake, last throttle
+    assert torch.equal(without(braking, *rest), without(throttling, *rest))
+    assert not torch.equal(with_last(braking, *rest), with_last(throttling, *rest))
+    assert DaggerConfig(last_action_obs=False).bc_config(("d",), 0).network.last_action is False
+    assert DaggerConfig.from_dict({}).last_action_obs is True  # runs from before the option saw it
+
 def test_bus_plan_follows_the_pedals_and_the_wheel():
     from agents.rl.objectives import bus_plan
 

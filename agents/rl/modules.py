@@ -29,6 +29,8 @@ STATE_KEYS = ("ego_state", "route_ahead", "stop_line_ahead")
 #: divide each ego_state column by this: speed, yaw rate, accel, d, heading error, limit, progress,
 #: last throttle, brake, steer
 EGO_SCALE = (12.0, 1.0, 5.0, 4.0, 1.0, 12.0, 1.0, 1.0, 1.0, 1.0)
+#: the ego_state columns before the last action's (NetworkConfig.last_action)
+EGO_STATE_NO_ACTION = 7
 #: actors rows: present, x, y, yaw, vx, vy, length, width
 ACTOR_SCALE = (1.0, 50.0, 50.0, 3.1416, 10.0, 10.0, 10.0, 5.0)
 #: divide each bus_stop_ahead column by this: present, bay start - front, bay end - front, lateral offset
@@ -48,7 +50,10 @@ class NetworkConfig:
     the state MLP sees directly is easier to learn); ``bus_stop``: the ``bus_stop_ahead`` observation
     (where the next bay is: without it a policy cannot know where a pickup counts); ``oncoming``: the
     ``oncoming_ahead`` observation (the nearest car coming in the opposite lane out to 150 m: the narrow
-    road's pass needs more than the actors' 60 m)."""
+    road's pass needs more than the actors' 60 m); ``last_action``: the last throttle, brake and steer in
+    ``ego_state`` (off, a clone cannot copy its own last action: clones with it were seen standing still
+    on brake in the bay after a pickup, and on full throttle against the narrow road's truck, where the
+    teacher said otherwise; the speed and acceleration still say what the bus is doing)."""
 
     hidden: int = 128
     actor_feat: int = 64
@@ -62,6 +67,7 @@ class NetworkConfig:
     intent_summary: bool = False
     bus_stop: bool = False
     oncoming: bool = False
+    last_action: bool = True
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -208,10 +214,11 @@ class ObservationEncoder(nn.Module):
         super().__init__()
         self.config = config
         h = config.hidden
-        self.register_buffer("ego_scale", torch.tensor(EGO_SCALE), persistent=False)
+        self.ego_width = len(EGO_SCALE) if config.last_action else EGO_STATE_NO_ACTION
+        self.register_buffer("ego_scale", torch.tensor(EGO_SCALE[:self.ego_width]), persistent=False)
         self.register_buffer("bus_stop_scale", torch.tensor(BUS_STOP_SCALE), persistent=False)
         self.register_buffer("oncoming_scale", torch.tensor(ONCOMING_SCALE), persistent=False)
-        width_in = 10 + 20 + 4 + 4 * config.bus_stop + 4 * config.oncoming + 2 * config.intent_summary
+        width_in = self.ego_width + 20 + 4 + 4 * config.bus_stop + 4 * config.oncoming + 2 * config.intent_summary
         self.state = mlp(width_in, h, h)
         self.actors = SetEncoder(8, config.actor_feat, h, ACTOR_SCALE)
         width = h + config.actor_feat
@@ -226,7 +233,7 @@ class ObservationEncoder(nn.Module):
 
     def forward(self, ego_state, route_ahead, stop_line_ahead, actors, *extra) -> torch.Tensor:
         stop = torch.cat([stop_line_ahead[..., :1] / 100.0, stop_line_ahead[..., 1:]], -1)
-        state = [ego_state / self.ego_scale, route_ahead / 50.0, stop]
+        state = [ego_state[..., :self.ego_width] / self.ego_scale, route_ahead / 50.0, stop]
         k = 0
         if self.config.bus_stop:
             state.append(extra[k] / self.bus_stop_scale)

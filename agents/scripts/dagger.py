@@ -84,6 +84,7 @@ class DaggerConfig:
     bus_stop_obs: bool = True  # the policies see the next bus bay (bus_stop_ahead)
     oncoming_obs: bool = False  # the policies see the nearest car coming in the opposite lane (oncoming_ahead)
     intent_summary: bool = False  # NetworkConfig.intent_summary (with intention_obs)
+    last_action_obs: bool = True  # NetworkConfig.last_action: the policies see their last action
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -147,7 +148,7 @@ class DaggerConfig:
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
                            network=NetworkConfig(intention=self.intention_obs is not None,
                                                  intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
-                                                 oncoming=self.oncoming_obs))
+                                                 oncoming=self.oncoming_obs, last_action=self.last_action_obs))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -161,6 +162,7 @@ class DaggerConfig:
         d.setdefault("bus_stop_obs", False)  # runs from before the bus_stop_ahead observation
         d.setdefault("intent_summary", False)
         d.setdefault("oncoming_obs", False)
+        d.setdefault("last_action_obs", True)
         return cls(**d)
 
 
@@ -478,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies see the nearest car coming in the opposite lane out to 150 m (oncoming_ahead)")
     p.add_argument("--intent-summary", action="store_true",
                    help="with --intention-obs: the highest P(pickup), P(yield) straight into the state MLP too")
+    p.add_argument("--no-last-action", dest="last_action_obs", action="store_false",
+                   help="policies without their last throttle, brake and steer (ego_state's last three columns)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -495,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
-                           oncoming_obs=a.oncoming_obs)
+                           oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

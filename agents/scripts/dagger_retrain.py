@@ -26,7 +26,7 @@ from agents.scripts.dagger import CONFIG_FILE, METRICS, DaggerConfig
 from agents.scripts.learning_experiments import _mean_std, evaluate_policy, run_one
 
 
-def retrain(run: Path, iteration: int, out: Path, intent_summary: bool) -> dict[str, Any]:
+def retrain(run: Path, iteration: int, out: Path, intent_summary: bool, last_action: bool = True) -> dict[str, Any]:
     from unicve_sim.io import atomic_write_json
 
     path = run / CONFIG_FILE
@@ -35,7 +35,7 @@ def retrain(run: Path, iteration: int, out: Path, intent_summary: bool) -> dict[
     saved = DaggerConfig.from_dict(json.loads(path.read_text()))
     if not 0 <= iteration <= saved.iterations:
         raise ValueError(f"--iteration must be in [0, {saved.iterations}] for {run}, got {iteration}")
-    cfg = replace(saved, intent_summary=intent_summary)
+    cfg = replace(saved, intent_summary=intent_summary, last_action_obs=last_action)
     rows = []
     for seed in range(cfg.seeds):
         done = run / f"seed{seed}" / f"iter{iteration}" / "iteration.json"
@@ -62,9 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--iteration", type=int, required=True, help="whose aggregate to retrain on")
     p.add_argument("--out", type=Path, required=True, help="where the retrained policies go")
     p.add_argument("--intent-summary", action="store_true", help="NetworkConfig.intent_summary")
+    p.add_argument("--no-last-action", dest="last_action", action="store_false",
+                   help="NetworkConfig.last_action off: the policies without their last action")
     a = p.parse_args(argv)
     try:
-        res = retrain(a.run, a.iteration, a.out, a.intent_summary)
+        res = retrain(a.run, a.iteration, a.out, a.intent_summary, a.last_action)
     except ValueError as e:
         p.error(str(e))
     print(shlex.join(["python", "-m", "agents.scripts.dagger_retrain", *argv]))
