@@ -51,9 +51,8 @@ class NetworkConfig:
     (where the next bay is: without it a policy cannot know where a pickup counts); ``oncoming``: the
     ``oncoming_ahead`` observation (the nearest car coming in the opposite lane out to 150 m: the narrow
     road's pass needs more than the actors' 60 m); ``last_action``: the last throttle, brake and steer in
-    ``ego_state`` (off, a clone cannot copy its own last action: clones with it were seen standing still
-    on brake in the bay after a pickup, and on full throttle against the narrow road's truck, where the
-    teacher said otherwise; the speed and acceleration still say what the bus is doing)."""
+    ``ego_state`` (off, a clone cannot copy its own last action, the copycat failure of imitation; the
+    speed and acceleration still say what the bus is doing; docs/learning/dagger.md measures it)."""
 
     hidden: int = 128
     actor_feat: int = 64
