@@ -324,6 +324,58 @@ class _Killed(BaseException):
     """Stands for a SIGKILL right after a checkpoint was written."""
 
 
+def test_pedal_bins_read_two_hot_targets_back_and_act_with_one_mode():
+    from agents.rl.modules import decode_pedal, pedal_bin_centres, two_hot
+
+    c = pedal_bin_centres(21)
+    u = torch.tensor([-1.0, -0.33, 0.0, 0.07, 0.95, 1.0])
+    t = two_hot(u, c)
+    assert torch.allclose(t.sum(-1), torch.ones(6)) and torch.allclose((t * c).sum(-1), u, atol=1e-6)
+    assert torch.allclose(decode_pedal(torch.log(t + 1e-9), c), u, atol=1e-5)
+    # the expert brakes hard 45 % of the time and drives on at 0.2 the rest: one mode, not their mean (-0.34)
+    both = 0.45 * two_hot(torch.tensor([-1.0]), c) + 0.55 * two_hot(torch.tensor([0.2]), c)
+    assert torch.allclose(decode_pedal(torch.log(both + 1e-9), c), torch.tensor([0.2]), atol=1e-4)
+    for bad in (1, 2, -1, True, 4.0):
+        with pytest.raises(ValueError, match="NetworkConfig.pedal_bins"):
+            NetworkConfig(pedal_bins=bad)
+    with pytest.raises(ValueError, match="pedal_bins = 21 is for algo 'bc'"):
+        TrainConfig(algo="sac", network=NetworkConfig(pedal_bins=21))
+
+
+def test_bc_with_pedal_bins_learns_the_expert_and_drives_one_pedal_at_a_time(tmp_path, expert_data):
+    from agents.drivers import make_driver
+    from agents.scripts.train import train
+    from agents.scripts.utils import bc_dataset, bc_loss, load_policy
+    from unicve_sim.runner import run_episode
+
+    import tasks
+
+    net = NetworkConfig(hidden=32, actor_feat=16, pedal_bins=11)
+    cfg = TrainConfig(algo="bc", bc_data=(str(expert_data),), **{**SMALL, "frames": 150, "checkpoint_every": 150,
+                                                                   "network": net})
+    data = bc_dataset(cfg.bc_data, net.in_keys())
+    torch.manual_seed(0)
+    from agents.rl.envs import action_spec
+    from agents.rl.modules import make_actor
+
+    fresh = make_actor(net, action_spec())
+    first = float(bc_loss(fresh, data).detach())
+    train(cfg, tmp_path / "bc", progress=False)
+    actor, payload = load_policy(tmp_path / "bc" / "policy.pt")
+    again = train(cfg, tmp_path / "bc", resume=True, progress=False)  # a finished run resumes to its own end
+    assert again["bc_steps"] == 150
+    assert all(torch.equal(v, load_policy(tmp_path / "bc" / "policy.pt")[0].state_dict()[k])
+               for k, v in actor.state_dict().items())
+    assert payload["network"]["pedal_bins"] == 11
+    last = float(bc_loss(actor, data).detach())
+    assert np.isfinite(last) and last < first - 0.5  # the likelihood of the expert's actions rose
+    out = actor(data.exclude("expert_action").clone(False))["action"]
+    assert torch.all((out[:, 0] == 0) | (out[:, 1] == 0))  # never both pedals
+    drv = make_driver(f"policy:{tmp_path / 'bc' / 'policy.pt'}")
+    env = tasks.load("car_following", seed=9)
+    assert run_episode(env, drv, max_steps=20).steps == 20
+
+
 def test_sac_with_expert_replay_trains_and_resumes_as_if_never_stopped(tmp_path, expert_data, monkeypatch):
     import shutil
 

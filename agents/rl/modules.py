@@ -9,6 +9,7 @@
   ``X <- X + relu(Dv^-1/2 H W De^-1 H^T Dv^-1/2 X Theta)`` propagate; mean and max pooling give the context.
 * :func:`make_actor` and :func:`make_qvalue`: torchrl modules for ``SACLoss``; actor and critics each own
   an encoder (no shared trunk, so a critic's gradients never move the actor's features).
+* :class:`PedalBinsNet`: a behaviour-cloning actor with a categorical pedal (``NetworkConfig.pedal_bins``).
 
 Fixed scales (not running statistics) normalise the inputs, so a checkpoint carries no buffer statistics
 and a policy acts the same in every process.
@@ -52,7 +53,10 @@ class NetworkConfig:
     ``oncoming_ahead`` observation (the nearest car coming in the opposite lane out to 150 m: the narrow
     road's pass needs more than the actors' 60 m); ``last_action``: the last throttle, brake and steer in
     ``ego_state`` (off, a clone cannot copy its own last action, the copycat failure of imitation; the
-    speed and acceleration still say what the bus is doing; docs/learning/dagger.md measures it)."""
+    speed and acceleration still say what the bus is doing; docs/learning/dagger.md measures it);
+    ``pedal_bins``: 0 for the TanhNormal actor (SAC, UniCVE, BC by MSE); N >= 3 for behaviour cloning
+    with a categorical over N pedal values (see :class:`PedalBinsNet`: an MSE clone averages the
+    expert's modes, waiting and going, into half throttle against half brake)."""
 
     hidden: int = 128
     actor_feat: int = 64
@@ -67,6 +71,7 @@ class NetworkConfig:
     bus_stop: bool = False
     oncoming: bool = False
     last_action: bool = True
+    pedal_bins: int = 0
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -74,6 +79,10 @@ class NetworkConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkConfig.{name} must be an int >= 1, got {v!r}")
+        if isinstance(self.pedal_bins, bool) or not isinstance(self.pedal_bins, int) or \
+                not (self.pedal_bins == 0 or self.pedal_bins >= 3):
+            raise ValueError(f"NetworkConfig.pedal_bins must be 0 (TanhNormal actor) or an int >= 3, "
+                             f"got {self.pedal_bins!r}")
         if self.intent_summary and not self.intention:
             raise ValueError("NetworkConfig.intent_summary needs intention=True (the pedestrian_intent rows)")
         if self.knn_k > self.top_n:
@@ -280,8 +289,66 @@ class QNet(nn.Module):
         return self.head(torch.cat([self.encoder(*obs), action], -1))
 
 
-def make_actor(config: NetworkConfig, action_spec) -> ProbabilisticActor:
-    """TanhNormal over ``[throttle, brake, steer]`` within the action bounds; ``loc``/``scale`` in the td."""
+def pedal_bin_centres(bins: int) -> torch.Tensor:
+    """The pedal values the categorical head chooses among: ``throttle - brake`` from -1 to 1."""
+    return torch.linspace(-1.0, 1.0, bins)
+
+
+def two_hot(pedal: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(B,) pedal values -> (B, N) targets on the two bins either side, weighted so their mean is the value."""
+    n = centres.numel()
+    pos = (pedal.clamp(-1.0, 1.0) + 1.0) / 2.0 * (n - 1)
+    lo = pos.floor().long().clamp(max=n - 2)
+    w_hi = pos - lo.to(pos.dtype)
+    out = torch.zeros(*pedal.shape, n, dtype=pedal.dtype, device=pedal.device)
+    out.scatter_(-1, lo.unsqueeze(-1), (1.0 - w_hi).unsqueeze(-1))
+    out.scatter_add_(-1, (lo + 1).unsqueeze(-1), w_hi.unsqueeze(-1))
+    return out
+
+
+def decode_pedal(logits: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """The most likely bin, refined by the probability-weighted mean of it and its two neighbours: one
+    mode of the distribution (never the average of two), at finer than bin resolution (a two-hot
+    target between two bins is read back as its value)."""
+    n = centres.numel()
+    k = logits.argmax(-1, keepdim=True)
+    window = (k + torch.arange(-1, 2, device=logits.device)).clamp(0, n - 1)  # (..., 3), edges repeat
+    first = torch.ones_like(window, dtype=torch.bool)
+    first[..., 1:] = window[..., 1:] != window[..., :-1]  # count a repeated edge bin once
+    p = torch.softmax(logits, -1).gather(-1, window) * first
+    return (p * centres[window]).sum(-1) / p.sum(-1)
+
+
+class PedalBinsNet(nn.Module):
+    """The behaviour-cloning actor with a multimodal pedal: logits over ``pedal_bins`` values of
+    ``throttle - brake`` (the expert presses one pedal at a time), a tanh steer and its Gaussian scale
+    (so the loss is one negative log-likelihood, categorical and Gaussian, with no weight between the
+    two to tune). It acts with one mode of the pedal (:func:`decode_pedal`): where the expert sometimes
+    waits and sometimes goes it does one of the two, not both pedals at once. Outputs (action, pedal
+    logits, steer scale)."""
+
+    def __init__(self, config: NetworkConfig):
+        super().__init__()
+        self.encoder = ObservationEncoder(config)
+        self.head = mlp(config.hidden, config.hidden, config.pedal_bins + 2)
+        self.register_buffer("centres", pedal_bin_centres(config.pedal_bins), persistent=False)
+
+    def forward(self, *obs):
+        out = self.head(self.encoder(*obs))
+        logits, steer = out[..., :-2], torch.tanh(out[..., -2:-1])
+        scale = nn.functional.softplus(out[..., -1:]) + 1e-3
+        pedal = decode_pedal(logits, self.centres).unsqueeze(-1)
+        return torch.cat([pedal.clamp(min=0.0), (-pedal).clamp(min=0.0), steer], -1), logits, scale
+
+
+def make_actor(config: NetworkConfig, action_spec) -> TensorDictModule:
+    """TanhNormal over ``[throttle, brake, steer]`` within the action bounds (``loc``/``scale`` in the
+    td, a ``ProbabilisticActor``); with ``pedal_bins`` the deterministic :class:`PedalBinsNet` writing
+    ``action``, ``pedal_logits`` and ``steer_scale`` (behaviour cloning only: SAC needs a
+    reparameterised distribution)."""
+    if config.pedal_bins:
+        return TensorDictModule(PedalBinsNet(config), in_keys=config.in_keys(),
+                                out_keys=["action", "pedal_logits", "steer_scale"])
     module = TensorDictModule(ActorNet(config), in_keys=config.in_keys(), out_keys=["loc", "scale"])
     return ProbabilisticActor(module, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
                               distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
@@ -292,5 +359,5 @@ def make_qvalue(config: NetworkConfig) -> ValueOperator:
     return ValueOperator(QNet(config), in_keys=[*config.in_keys(), "action"])
 
 
-__all__ = ["ContextHypergraph", "HypergraphConv", "NetworkConfig", "ObservationEncoder", "SetEncoder",
-           "hypergraph_incidence", "make_actor", "make_qvalue"]
+__all__ = ["ContextHypergraph", "HypergraphConv", "NetworkConfig", "ObservationEncoder", "PedalBinsNet", "SetEncoder",
+           "decode_pedal", "hypergraph_incidence", "make_actor", "make_qvalue", "pedal_bin_centres", "two_hot"]

@@ -111,6 +111,9 @@ class TrainConfig:
             raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
         if self.bc_steps and not self.bc_data:
             raise ValueError("TrainConfig.bc_steps > 0 needs bc_data")
+        if self.network.pedal_bins and self.algo != "bc":
+            raise ValueError(f"TrainConfig.network.pedal_bins = {self.network.pedal_bins} is for algo 'bc': "
+                             f"{self.algo!r} trains a TanhNormal actor (set pedal_bins = 0)")
         te = self.target_entropy
         if te is not None and (isinstance(te, bool) or not isinstance(te, (int, float)) or not math.isfinite(te)):
             raise ValueError(f"TrainConfig.target_entropy must be None or a finite number, got {te!r}")

@@ -85,6 +85,7 @@ class DaggerConfig:
     oncoming_obs: bool = False  # the policies see the nearest car coming in the opposite lane (oncoming_ahead)
     intent_summary: bool = False  # NetworkConfig.intent_summary (with intention_obs)
     last_action_obs: bool = True  # NetworkConfig.last_action: the policies see their last action
+    pedal_bins: int = 0  # NetworkConfig.pedal_bins: 0 clones by MSE, N >= 3 with a categorical pedal
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -148,7 +149,8 @@ class DaggerConfig:
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
                            network=NetworkConfig(intention=self.intention_obs is not None,
                                                  intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
-                                                 oncoming=self.oncoming_obs, last_action=self.last_action_obs))
+                                                 oncoming=self.oncoming_obs, last_action=self.last_action_obs,
+                                                 pedal_bins=self.pedal_bins))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -163,6 +165,7 @@ class DaggerConfig:
         d.setdefault("intent_summary", False)
         d.setdefault("oncoming_obs", False)
         d.setdefault("last_action_obs", True)
+        d.setdefault("pedal_bins", 0)
         return cls(**d)
 
 
@@ -482,6 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --intention-obs: the highest P(pickup), P(yield) straight into the state MLP too")
     p.add_argument("--no-last-action", dest="last_action_obs", action="store_false",
                    help="policies without their last throttle, brake and steer (ego_state's last three columns)")
+    p.add_argument("--pedal-bins", type=int, default=d.pedal_bins,
+                   help="clone with a categorical over this many pedal values (one mode, not the average; 0: MSE)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -499,7 +504,8 @@ def main(argv: list[str] | None = None) -> int:
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
-                           oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs)
+                           oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs,
+                           pedal_bins=a.pedal_bins)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

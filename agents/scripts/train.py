@@ -98,8 +98,10 @@ class Trainer:
         self.spec = action_spec()
         self.actor, self.qvalue = make_networks(cfg, self.spec)
         init_lazy_modules(cfg, self.actor, self.qvalue)
-        self.loss, self.updater = make_loss(cfg, self.actor, self.qvalue, self.spec)
-        self.opt = make_optimisers(cfg, self.loss)
+        self.loss, self.updater, self.opt = None, None, {}  # a pedal-bins clone has no distribution for SAC
+        if not cfg.network.pedal_bins:
+            self.loss, self.updater = make_loss(cfg, self.actor, self.qvalue, self.spec)
+            self.opt = make_optimisers(cfg, self.loss)
         self.bc_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
         self.buffer_dir = out / "buffer"
         shutil.rmtree(self.buffer_dir, ignore_errors=True)  # scratch space; the saved copies are BUFFER_PREFIX*
@@ -130,7 +132,7 @@ class Trainer:
     def state(self) -> dict[str, Any]:
         return {"kind": CHECKPOINT_KIND, "config": self.cfg.to_dict(), "frames": self.frames,
                 "updates": self.updates, "bc_done": self.bc_done, "stage": self.stage,
-                "loss": self.loss.state_dict(), "opt": {k: o.state_dict() for k, o in self.opt.items()},
+                "loss": self.loss.state_dict() if self.loss is not None else {}, "opt": {k: o.state_dict() for k, o in self.opt.items()},
                 "bc_opt": self.bc_opt.state_dict(), "rng": rng_state(), "worker_frames": list(self.worker_frames),
                 "generators": {k: g.get_state() for k, g in self.generators.items()}, "expert_data": self.expert_data,
                 "history": json.dumps(self.history),
@@ -184,7 +186,10 @@ class Trainer:
         saved = TrainConfig.from_dict(ck["config"])
         if not same_run(saved, self.cfg):
             raise ValueError(f"--resume with a different configuration than {self.out / 'config.json'}")
-        self.loss.load_state_dict(ck["loss"])
+        if self.loss is not None:
+            self.loss.load_state_dict(ck["loss"])
+        else:  # the actor alone (in the policy payload)
+            self.actor.load_state_dict(ck["policy"]["actor"])
         for k, o in self.opt.items():
             o.load_state_dict(ck["opt"][k])
         self.bc_opt.load_state_dict(ck["bc_opt"])
@@ -568,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give the policy the nearest car coming in the opposite lane out to 150 m (oncoming_ahead)")
     p.add_argument("--no-last-action", dest="last_action", action="store_false",
                    help="the policy without its last throttle, brake and steer (ego_state's last three columns)")
+    p.add_argument("--pedal-bins", type=int, default=d.network.pedal_bins,
+                   help="bc: a categorical over this many pedal values (one mode, not the average; 0: MSE)")
     p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
                    help="reward terms to drop (ablations)")
     p.add_argument("--blend", type=float, default=d.blend, help="weight of Q_w in the critic target (unicve)")
@@ -600,7 +607,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
 
     net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None,
                         intent_summary=a.intent_summary, bus_stop=a.bus_stop_obs,
-                        oncoming=a.oncoming_obs, last_action=a.last_action)
+                        oncoming=a.oncoming_obs, last_action=a.last_action, pedal_bins=a.pedal_bins)
     return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,

@@ -123,16 +123,28 @@ def expert_replay(cfg: TrainConfig, ds) -> TensorDict:
 
 
 def bc_loss(actor, batch: TensorDict) -> torch.Tensor:
-    """MSE between the actor's deterministic action and the expert's on a batch of recorded data."""
+    """The behaviour-cloning loss on a batch of recorded data: MSE between the actor's deterministic
+    action and the expert's; for a ``pedal_bins`` actor the negative log-likelihood of the expert's
+    action (cross-entropy of its pedal's two-hot bins plus the Gaussian NLL of its steer)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        pred = actor(batch.exclude("expert_action").clone(False))["action"]
-    return torch.nn.functional.mse_loss(pred, batch["expert_action"])
+        out = actor(batch.exclude("expert_action").clone(False))
+    target = batch["expert_action"]
+    if "pedal_logits" not in out.keys():
+        return torch.nn.functional.mse_loss(out["action"], target)
+    from agents.rl.modules import pedal_bin_centres, two_hot
+
+    logits = out["pedal_logits"]
+    bins = two_hot(target[..., 0] - target[..., 1], pedal_bin_centres(logits.shape[-1]).to(logits))
+    pedal_nll = -(bins * torch.log_softmax(logits, -1)).sum(-1).mean()
+    steer_nll = torch.nn.functional.gaussian_nll_loss(out["action"][..., 2], target[..., 2],
+                                                      out["steer_scale"][..., 0] ** 2, full=True)
+    return pedal_nll + steer_nll
 
 
 def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
-    """One behaviour-cloning step: the actor's deterministic action regressed on the expert's."""
+    """One behaviour-cloning step (:func:`bc_loss`)."""
     loss = bc_loss(actor, batch)
     opt.zero_grad()
     loss.backward()
