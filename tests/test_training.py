@@ -335,6 +335,11 @@ def test_pedal_bins_read_two_hot_targets_back_and_act_with_one_mode():
     # the expert brakes hard 45 % of the time and drives on at 0.2 the rest: one mode, not their mean (-0.34)
     both = 0.45 * two_hot(torch.tensor([-1.0]), c) + 0.55 * two_hot(torch.tensor([0.2]), c)
     assert torch.allclose(decode_pedal(torch.log(both + 1e-9), c), torch.tensor([0.2]), atol=1e-4)
+    # one broad hump: its mean, as an MSE clone would give; two broad humps: the larger one's mean
+    hump = torch.exp(-0.5 * ((c + 0.23) / 0.12) ** 2)
+    assert torch.allclose(decode_pedal(torch.log(hump), c), torch.tensor(-0.23), atol=1e-4)
+    two = 0.6 * torch.exp(-0.5 * ((c + 0.8) / 0.1) ** 2) + 0.4 * torch.exp(-0.5 * ((c - 0.3) / 0.15) ** 2)
+    assert abs(float(decode_pedal(torch.log(two), c)) + 0.8) < 0.01
     for bad in (1, 2, -1, True, 4.0):
         with pytest.raises(ValueError, match="NetworkConfig.pedal_bins"):
             NetworkConfig(pedal_bins=bad)

@@ -307,16 +307,24 @@ def two_hot(pedal: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
 
 
 def decode_pedal(logits: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-    """The most likely bin, refined by the probability-weighted mean of it and its two neighbours: one
-    mode of the distribution (never the average of two), at finer than bin resolution (a two-hot
-    target between two bins is read back as its value)."""
+    """The mean of the most likely mode: from the most likely bin, out on either side while the
+    probability does not rise again (the mode's basin), then the probability-weighted mean of those
+    bins. A one-humped distribution gives its mean (what an MSE clone gives); where the expert sometimes
+    waits and sometimes goes, one of the two, never their average."""
     n = centres.numel()
-    k = logits.argmax(-1, keepdim=True)
-    window = (k + torch.arange(-1, 2, device=logits.device)).clamp(0, n - 1)  # (..., 3), edges repeat
-    first = torch.ones_like(window, dtype=torch.bool)
-    first[..., 1:] = window[..., 1:] != window[..., :-1]  # count a repeated edge bin once
-    p = torch.softmax(logits, -1).gather(-1, window) * first
-    return (p * centres[window]).sum(-1) / p.sum(-1)
+    p = torch.softmax(logits, -1)
+    k = p.argmax(-1, keepdim=True)
+    idx = torch.arange(n, device=logits.device)
+    step_down_left = torch.ones_like(p, dtype=torch.bool)  # bin i may join a basin that reaches i + 1
+    step_down_left[..., :-1] = p[..., :-1] <= p[..., 1:]
+    step_down_right = torch.ones_like(p, dtype=torch.bool)  # bin i may join a basin that reaches i - 1
+    step_down_right[..., 1:] = p[..., 1:] <= p[..., :-1]
+    # walking away from k, a bin is in the basin while every step so far went down (or stayed level)
+    left = (idx <= k) & (torch.flip(torch.cumprod(torch.flip((step_down_left | (idx >= k)).to(p.dtype), [-1]), -1),
+                                    [-1]) > 0)
+    right = (idx >= k) & (torch.cumprod((step_down_right | (idx <= k)).to(p.dtype), -1) > 0)
+    w = p * (left | right)
+    return (w * centres).sum(-1) / w.sum(-1)
 
 
 class PedalBinsNet(nn.Module):
