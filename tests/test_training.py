@@ -379,6 +379,16 @@ def test_bc_with_pedal_bins_learns_the_expert_and_drives_one_pedal_at_a_time(tmp
     drv = make_driver(f"policy:{tmp_path / 'bc' / 'policy.pt'}")
     env = tasks.load("car_following", seed=9)
     assert run_episode(env, drv, max_steps=20).steps == 20
+    from agents.scripts.clone_errors import main as clone_errors
+
+    out = tmp_path / "errors.json"
+    assert clone_errors(["--policy", f"bins={tmp_path / 'bc' / 'policy.pt'}", "--data", f"expert={expert_data}",
+                         "--json", str(out)]) == 0
+    rows = {r["slice"]: r for r in json.loads(out.read_text())["rows"]}
+    assert rows["all"]["frames"] == len(data) and rows["all"]["both_pedals"] == 0.0
+    assert 0.0 <= rows["all"]["pedal_mae"] < 2.0 and 0.0 <= rows["all"]["pedal_sign_agrees"] <= 1.0
+    with pytest.raises(SystemExit):
+        clone_errors(["--policy", "no-name-given", "--data", f"expert={expert_data}"])
 
 
 def test_sac_with_expert_replay_trains_and_resumes_as_if_never_stopped(tmp_path, expert_data, monkeypatch):
