@@ -345,6 +345,36 @@ def test_pedal_bins_read_two_hot_targets_back_and_act_with_one_mode():
             NetworkConfig(pedal_bins=bad)
     with pytest.raises(ValueError, match="pedal_bins = 21 is for algo 'bc'"):
         TrainConfig(algo="sac", network=NetworkConfig(pedal_bins=21))
+    with pytest.raises(ValueError, match="steer_nll_beta = 0.5 is for pedal-bins clones"):
+        TrainConfig(algo="bc", bc_data=("d",), steer_nll_beta=0.5)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="TrainConfig.steer_nll_beta"):
+            TrainConfig(algo="bc", bc_data=("d",), steer_nll_beta=bad, network=NetworkConfig(pedal_bins=5))
+
+
+def test_beta_nll_gives_the_steer_the_gradient_of_a_squared_error():
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from agents.scripts.utils import bc_loss
+
+    steer = torch.tensor([0.3, -0.2, 0.0], requires_grad=True)
+    scale = torch.tensor([0.05, 0.5, 0.1])
+
+    def head(x):
+        action = torch.stack([torch.zeros(3), torch.zeros(3), steer], -1)
+        return action, torch.zeros(3, 5), scale.unsqueeze(-1)
+
+    actor = TensorDictModule(head, in_keys=["x"], out_keys=["action", "pedal_logits", "steer_scale"])
+    batch = TensorDict({"x": torch.zeros(3, 1), "expert_action": torch.tensor([[0.5, 0.0, 0.1]] * 3)}, [3])
+    grads = {}
+    for beta in (0.0, 1.0):
+        steer.grad = None
+        bc_loss(actor, batch, steer_beta=beta).backward()
+        grads[beta] = steer.grad.clone()
+    err = steer.detach() - 0.1
+    assert torch.allclose(grads[0.0], err / scale ** 2 / 3)  # plain NLL: 1/variance, 400x for the sure one
+    assert torch.allclose(grads[1.0], err / 3)  # beta 1: the squared error's gradient (halved)
 
 
 def test_bc_with_pedal_bins_learns_the_expert_and_drives_one_pedal_at_a_time(tmp_path, expert_data):

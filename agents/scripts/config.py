@@ -73,6 +73,7 @@ class TrainConfig:
     # after a BC warm start, the actor's loss is TD3+BC's: bc_lambda x SAC loss / |Q| + MSE to the expert's
     # actions on a batch of the warm-start data (0: plain SAC actor loss)
     bc_lambda: float = 2.5
+    steer_nll_beta: float = 0.0  # pedal-bins clones: the steer NLL weighted by variance**beta (utils.bc_loss)
     demo_ratio: float = 0.0  # share of each update batch replayed from bc_data's expert transitions
     # bookkeeping
     eval_every: int = 5_000
@@ -96,7 +97,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")
         for name, lo, hi in (("updates_per_frame", 0.0, 64.0), ("lr", 0.0, 1.0), ("gamma", 0.0, 1.0),
                              ("tau", 0.0, 1.0), ("alpha_init", 0.0, 100.0), ("blend", 0.0, 1.0),
-                             ("bc_lambda", 0.0, 1e6)):
+                             ("bc_lambda", 0.0, 1e6), ("steer_nll_beta", 0.0, 1.0)):
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
             if not ok or (name in ("lr", "alpha_init", "tau") and v == 0):
@@ -111,6 +112,9 @@ class TrainConfig:
             raise ValueError("TrainConfig.bc_data must name expert datasets for algo 'bc'")
         if self.bc_steps and not self.bc_data:
             raise ValueError("TrainConfig.bc_steps > 0 needs bc_data")
+        if self.steer_nll_beta and not self.network.pedal_bins:
+            raise ValueError(f"TrainConfig.steer_nll_beta = {self.steer_nll_beta} is for pedal-bins clones "
+                             f"(network.pedal_bins >= 3); the TanhNormal clone's loss is the MSE")
         if self.network.pedal_bins and self.algo != "bc":
             raise ValueError(f"TrainConfig.network.pedal_bins = {self.network.pedal_bins} is for algo 'bc': "
                              f"{self.algo!r} trains a TanhNormal actor (set pedal_bins = 0)")

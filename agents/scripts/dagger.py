@@ -86,6 +86,7 @@ class DaggerConfig:
     intent_summary: bool = False  # NetworkConfig.intent_summary (with intention_obs)
     last_action_obs: bool = True  # NetworkConfig.last_action: the policies see their last action
     pedal_bins: int = 0  # NetworkConfig.pedal_bins: 0 clones by MSE, N >= 3 with a categorical pedal
+    steer_nll_beta: float = 0.0  # TrainConfig.steer_nll_beta (with pedal_bins)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -147,6 +148,7 @@ class DaggerConfig:
         return TrainConfig(algo="bc", task=self.task, frames=self.bc_steps, bc_data=data, seed=seed,
                            checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
+                           steer_nll_beta=self.steer_nll_beta,
                            network=NetworkConfig(intention=self.intention_obs is not None,
                                                  intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
                                                  oncoming=self.oncoming_obs, last_action=self.last_action_obs,
@@ -166,6 +168,7 @@ class DaggerConfig:
         d.setdefault("oncoming_obs", False)
         d.setdefault("last_action_obs", True)
         d.setdefault("pedal_bins", 0)
+        d.setdefault("steer_nll_beta", 0.0)
         return cls(**d)
 
 
@@ -487,6 +490,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies without their last throttle, brake and steer (ego_state's last three columns)")
     p.add_argument("--pedal-bins", type=int, default=d.pedal_bins,
                    help="clone with a categorical over this many pedal values (one mode, not the average; 0: MSE)")
+    p.add_argument("--steer-nll-beta", type=float, default=d.steer_nll_beta,
+                   help="with --pedal-bins: beta of the steer's beta-NLL (0: plain NLL; 1: squared-error gradients)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -505,7 +510,7 @@ def main(argv: list[str] | None = None) -> int:
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
                            oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs,
-                           pedal_bins=a.pedal_bins)
+                           pedal_bins=a.pedal_bins, steer_nll_beta=a.steer_nll_beta)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

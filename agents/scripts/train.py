@@ -307,7 +307,7 @@ class Trainer:
         bar = tqdm(total=steps, initial=self.bc_done, desc="behaviour cloning", disable=not self.progress, unit="step")
         while self.bc_done < steps:
             idx = torch.randint(len(data), (cfg.batch_size,), generator=gen)
-            loss = bc_step(self.actor, self.bc_opt, data[idx])
+            loss = bc_step(self.actor, self.bc_opt, data[idx], cfg.steer_nll_beta)
             self.bc_done += 1
             bar.update(1)
             if self.bc_done % 200 == 0 or self.bc_done == steps:
@@ -575,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the policy without its last throttle, brake and steer (ego_state's last three columns)")
     p.add_argument("--pedal-bins", type=int, default=d.network.pedal_bins,
                    help="bc: a categorical over this many pedal values (one mode, not the average; 0: MSE)")
+    p.add_argument("--steer-nll-beta", type=float, default=d.steer_nll_beta,
+                   help="with --pedal-bins: beta of the steer's beta-NLL (0: plain NLL; 1: squared-error gradients)")
     p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
                    help="reward terms to drop (ablations)")
     p.add_argument("--blend", type=float, default=d.blend, help="weight of Q_w in the critic target (unicve)")
@@ -612,6 +614,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
                        world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
+                       steer_nll_beta=a.steer_nll_beta,
                        demo_ratio=a.demo_ratio, target_entropy=a.target_entropy,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
                        frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,

@@ -122,10 +122,13 @@ def expert_replay(cfg: TrainConfig, ds) -> TensorDict:
                               world_model=kw["with_scene"], end_on_collision=kw["episode"].end_on_collision)
 
 
-def bc_loss(actor, batch: TensorDict) -> torch.Tensor:
+def bc_loss(actor, batch: TensorDict, steer_beta: float = 0.0) -> torch.Tensor:
     """The behaviour-cloning loss on a batch of recorded data: MSE between the actor's deterministic
     action and the expert's; for a ``pedal_bins`` actor the negative log-likelihood of the expert's
-    action (cross-entropy of its pedal's two-hot bins plus the Gaussian NLL of its steer)."""
+    action (cross-entropy of its pedal's two-hot bins plus the Gaussian NLL of its steer), each frame's
+    steer term weighted by its detached variance to the power ``steer_beta`` (beta-NLL, Seitzer et al.
+    2022: 0 is the plain NLL, whose 1/variance gradients let a well-fitted steer outweigh the pedal in
+    the shared encoder; 1 gives the steer mean the gradient of a squared error)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -138,14 +141,17 @@ def bc_loss(actor, batch: TensorDict) -> torch.Tensor:
     logits = out["pedal_logits"]
     bins = two_hot(target[..., 0] - target[..., 1], pedal_bin_centres(logits.shape[-1]).to(logits))
     pedal_nll = -(bins * torch.log_softmax(logits, -1)).sum(-1).mean()
-    steer_nll = torch.nn.functional.gaussian_nll_loss(out["action"][..., 2], target[..., 2],
-                                                      out["steer_scale"][..., 0] ** 2, full=True)
-    return pedal_nll + steer_nll
+    var = out["steer_scale"][..., 0] ** 2
+    steer_nll = torch.nn.functional.gaussian_nll_loss(out["action"][..., 2], target[..., 2], var, full=True,
+                                                      reduction="none")
+    if steer_beta:
+        steer_nll = steer_nll * var.detach() ** steer_beta
+    return pedal_nll + steer_nll.mean()
 
 
-def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict) -> float:
+def bc_step(actor, opt: torch.optim.Optimizer, batch: TensorDict, steer_beta: float = 0.0) -> float:
     """One behaviour-cloning step (:func:`bc_loss`)."""
-    loss = bc_loss(actor, batch)
+    loss = bc_loss(actor, batch, steer_beta)
     opt.zero_grad()
     loss.backward()
     opt.step()
