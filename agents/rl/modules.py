@@ -295,7 +295,8 @@ def pedal_bin_centres(bins: int) -> torch.Tensor:
 
 
 def two_hot(pedal: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-    """(B,) pedal values -> (B, N) targets on the two bins either side, weighted so their mean is the value."""
+    """(B,) pedal values -> (B, N) targets on the two bins either side, weighted so their mean is the value
+    (the clamp only absorbs rounding: ``throttle - brake`` of a valid action lies in [-1, 1])."""
     n = centres.numel()
     pos = (pedal.clamp(-1.0, 1.0) + 1.0) / 2.0 * (n - 1)
     lo = pos.floor().long().clamp(max=n - 2)
@@ -330,10 +331,11 @@ def decode_pedal(logits: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
 class PedalBinsNet(nn.Module):
     """The behaviour-cloning actor with a multimodal pedal: logits over ``pedal_bins`` values of
     ``throttle - brake`` (the expert presses one pedal at a time), a tanh steer and its Gaussian scale
-    (so the loss is one negative log-likelihood, categorical and Gaussian, with no weight between the
-    two to tune). It acts with one mode of the pedal (:func:`decode_pedal`): where the expert sometimes
-    waits and sometimes goes it does one of the two, not both pedals at once. Outputs (action, pedal
-    logits, steer scale)."""
+    (so the loss is one negative log-likelihood, categorical and Gaussian; ``TrainConfig.steer_nll_beta``
+    reweights the steer's part). It acts with one mode of the pedal (:func:`decode_pedal`): where the
+    expert sometimes waits and sometimes goes it does one of the two, not both pedals at once. Outputs
+    (action, pedal logits, steer scale). On bus_route it drives worse than the MSE clone: sharper where
+    it has seen no data (docs/learning/dagger.md, "A categorical pedal")."""
 
     def __init__(self, config: NetworkConfig):
         super().__init__()
