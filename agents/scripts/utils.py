@@ -140,7 +140,7 @@ def bc_loss(actor, batch: TensorDict, steer_beta: float = 0.0) -> torch.Tensor:
 
     logits = out["pedal_logits"]
     bins = two_hot(target[..., 0] - target[..., 1], pedal_bin_centres(logits.shape[-1]).to(logits))
-    pedal_nll = -(bins * torch.log_softmax(logits, -1)).sum(-1).mean()
+    pedal_nll = torch.nn.functional.cross_entropy(logits, bins)  # probability targets: the two-hot bins
     var = out["steer_scale"][..., 0] ** 2
     steer_nll = torch.nn.functional.gaussian_nll_loss(out["action"][..., 2], target[..., 2], var, full=True,
                                                       reduction="none")
