@@ -352,6 +352,47 @@ def test_pedal_bins_read_two_hot_targets_back_and_act_with_one_mode():
             TrainConfig(algo="bc", bc_data=("d",), steer_nll_beta=bad, network=NetworkConfig(pedal_bins=5))
 
 
+def test_bc_start_weight_draws_the_frames_that_start_the_bus(tmp_path, expert_data, monkeypatch):
+    from tensordict import TensorDict
+
+    import agents.scripts.train as train_mod
+    import agents.scripts.utils as utils
+    from agents.scripts.dagger import DaggerConfig
+
+    ego = torch.zeros(4, 10)
+    ego[:, 0] = torch.tensor([0.0, 0.5, 3.0, 0.0])  # standing, creeping, driving, standing
+    act = torch.tensor([[0.3, 0.0, 0.0], [0.2, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.6, 0.0]])
+    td = TensorDict({"ego_state": ego, "expert_action": act}, batch_size=[4])
+    assert utils.bc_sample_weights(td, 1.0) is None  # uniform: the run draws as before the option
+    assert utils.bc_sample_weights(td, 8.0).tolist() == [8.0, 8.0, 1.0, 1.0]  # the standing brake is no start
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True, "2"):
+        with pytest.raises(ValueError, match="TrainConfig.bc_start_weight"):
+            TrainConfig(algo="bc", bc_data=("d",), bc_start_weight=bad)
+    assert DaggerConfig(expert_data=("d",), bc_start_weight=4.0).bc_config(("d",), 0).bc_start_weight == 4.0
+    # car_following's expert drives at 7 m/s from the first frame: call "starting" anything below 6.9
+    monkeypatch.setattr(utils, "STARTING_SPEED", 6.9)
+    share = {}
+    real = train_mod.bc_step
+
+    def spy(actor, opt, batch, beta):
+        a = batch["expert_action"]
+        share[w].append(float(utils.starting_frames(batch["ego_state"][:, 0], a[:, 0] - a[:, 1]).float().mean()))
+        return real(actor, opt, batch, beta)
+
+    monkeypatch.setattr(train_mod, "bc_step", spy)
+    for w in (1.0, 20.0):
+        share[w] = []
+        cfg = TrainConfig(algo="bc", bc_data=(str(expert_data),), bc_start_weight=w,
+                          **{**SMALL, "frames": 40, "checkpoint_every": 40})
+        train_mod.train(cfg, tmp_path / f"w{w}", progress=False)
+    base = utils.bc_dataset((str(expert_data),), ["ego_state"])
+    a = base["expert_action"]
+    p = float(utils.starting_frames(base["ego_state"][:, 0], a[:, 0] - a[:, 1]).float().mean())
+    assert 0.05 < p < 0.3
+    expected = 20 * p / (20 * p + 1 - p)
+    assert abs(np.mean(share[1.0]) - p) < 0.05 and abs(np.mean(share[20.0]) - expected) < 0.08
+
+
 def test_beta_nll_gives_the_steer_the_gradient_of_a_squared_error():
     from tensordict import TensorDict
     from tensordict.nn import TensorDictModule

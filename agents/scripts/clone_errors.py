@@ -13,12 +13,13 @@ brake`` (the expert presses one at a time)::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from agents.scripts.utils import starting_frames
 
 #: slices of the frames: name -> mask from (speed, expert pedal)
 SLICES = {
@@ -26,6 +27,7 @@ SLICES = {
     "standing": lambda v, u: v.abs() < 0.1,
     "expert brakes hard": lambda v, u: u < -0.3,
     "expert pulls away": lambda v, u: (v.abs() < 0.1) & (u > 0),
+    "expert starts (< 1 m/s)": starting_frames,  # what --bc-start-weight oversamples
 }
 
 

@@ -74,6 +74,9 @@ class TrainConfig:
     # actions on a batch of the warm-start data (0: plain SAC actor loss)
     bc_lambda: float = 2.5
     steer_nll_beta: float = 0.0  # pedal-bins clones: the steer NLL weighted by variance**beta (utils.bc_loss)
+    # BC batches draw the frames where the teacher starts the bus (utils.starting_frames) this many times as
+    # often as the others: one or two such frames a stop against hundreds of standing ones (1: uniform)
+    bc_start_weight: float = 1.0
     demo_ratio: float = 0.0  # share of each update batch replayed from bc_data's expert transitions
     # bookkeeping
     eval_every: int = 5_000
@@ -97,11 +100,13 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be an int >= 0, got {v!r}")
         for name, lo, hi in (("updates_per_frame", 0.0, 64.0), ("lr", 0.0, 1.0), ("gamma", 0.0, 1.0),
                              ("tau", 0.0, 1.0), ("alpha_init", 0.0, 100.0), ("blend", 0.0, 1.0),
-                             ("bc_lambda", 0.0, 1e6), ("steer_nll_beta", 0.0, 1.0)):
+                             ("bc_lambda", 0.0, 1e6), ("steer_nll_beta", 0.0, 1.0),
+                             ("bc_start_weight", 0.0, 1e4)):
             v = getattr(self, name)
             ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi
-            if not ok or (name in ("lr", "alpha_init", "tau") and v == 0):
-                raise ValueError(f"TrainConfig.{name} must be a number in [{lo}, {hi}] (lr, tau, alpha_init > 0), "
+            if not ok or (name in ("lr", "alpha_init", "tau", "bc_start_weight") and v == 0):
+                raise ValueError(f"TrainConfig.{name} must be a number in [{lo}, {hi}] (lr, tau, alpha_init, "
+                                 f"bc_start_weight > 0), "
                                  f"got {v!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"TrainConfig.backend must be one of {BACKENDS}, got {self.backend!r}")

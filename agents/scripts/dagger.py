@@ -87,6 +87,7 @@ class DaggerConfig:
     last_action_obs: bool = True  # NetworkConfig.last_action: the policies see their last action
     pedal_bins: int = 0  # NetworkConfig.pedal_bins: 0 clones by MSE, N >= 3 with a categorical pedal
     steer_nll_beta: float = 0.0  # TrainConfig.steer_nll_beta (with pedal_bins)
+    bc_start_weight: float = 1.0  # TrainConfig.bc_start_weight: oversampling of the frames that start the bus
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -148,7 +149,7 @@ class DaggerConfig:
         return TrainConfig(algo="bc", task=self.task, frames=self.bc_steps, bc_data=data, seed=seed,
                            checkpoint_every=self.bc_steps, eval_seeds=(VALIDATION_SEEDS[0],),
                            max_episode_steps=TRAIN_CHECK_STEPS, intention_obs=self.intention_obs,
-                           steer_nll_beta=self.steer_nll_beta,
+                           steer_nll_beta=self.steer_nll_beta, bc_start_weight=self.bc_start_weight,
                            network=NetworkConfig(intention=self.intention_obs is not None,
                                                  intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
                                                  oncoming=self.oncoming_obs, last_action=self.last_action_obs,
@@ -169,6 +170,7 @@ class DaggerConfig:
         d.setdefault("last_action_obs", True)
         d.setdefault("pedal_bins", 0)
         d.setdefault("steer_nll_beta", 0.0)
+        d.setdefault("bc_start_weight", 1.0)
         return cls(**d)
 
 
@@ -492,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clone with a categorical over this many pedal values (one mode, not the average; 0: MSE)")
     p.add_argument("--steer-nll-beta", type=float, default=d.steer_nll_beta,
                    help="with --pedal-bins: beta of the steer's beta-NLL (0: plain NLL; 1: squared-error gradients)")
+    p.add_argument("--bc-start-weight", type=float, default=d.bc_start_weight,
+                   help="BC batches draw frames where the teacher starts the bus (below 1 m/s, pedal on) this "
+                        "many times as often (1: uniform)")
     p.add_argument("--stall-s", type=float, default=d.stall_s,
                    help="end a DAgger episode after the bus stood this long with no red light ahead")
     return p
@@ -510,7 +515,8 @@ def main(argv: list[str] | None = None) -> int:
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
                            oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs,
-                           pedal_bins=a.pedal_bins, steer_nll_beta=a.steer_nll_beta)
+                           pedal_bins=a.pedal_bins, steer_nll_beta=a.steer_nll_beta,
+                           bc_start_weight=a.bc_start_weight)
     except ValueError as e:
         p.error(str(e))
     res = run(cfg, a.out, command=shlex.join(["python", "-m", "agents.scripts.dagger", *argv]))

@@ -33,10 +33,10 @@ import torch
 
 from agents.rl.intention import INTENTION_SOURCES
 from agents.scripts.config import ALGOS, BACKENDS, TrainConfig
-from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_step, env_kwargs, expert_replay,
-                                  init_lazy_modules, load_checkpoint, make_loss, make_networks, make_optimisers,
-                                  make_train_env, policy_payload, rng_state, save_checkpoint, set_rng_state,
-                                  train_seed)
+from agents.scripts.utils import (CHECKPOINT, POLICY, bc_dataset, bc_loss, bc_sample_weights, bc_step,
+                                  env_kwargs, expert_replay, init_lazy_modules, load_checkpoint, make_loss,
+                                  make_networks, make_optimisers, make_train_env, policy_payload, rng_state,
+                                  save_checkpoint, set_rng_state, train_seed)
 
 CHECKPOINT_KIND = "unicve-sim checkpoint"
 #: saved replay buffers: ``buffer_saved_<frames>_<updates>/``, holding torchrl's dump and BUFFER_TAG
@@ -302,11 +302,13 @@ class Trainer:
             return
         data = self._bc
         gen = self.generators["bc"]
+        weights = bc_sample_weights(data, cfg.bc_start_weight)
         from tqdm import tqdm
 
         bar = tqdm(total=steps, initial=self.bc_done, desc="behaviour cloning", disable=not self.progress, unit="step")
         while self.bc_done < steps:
-            idx = torch.randint(len(data), (cfg.batch_size,), generator=gen)
+            idx = (torch.randint(len(data), (cfg.batch_size,), generator=gen) if weights is None else
+                   torch.multinomial(weights, cfg.batch_size, replacement=True, generator=gen))
             loss = bc_step(self.actor, self.bc_opt, data[idx], cfg.steer_nll_beta)
             self.bc_done += 1
             bar.update(1)
@@ -577,6 +579,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bc: a categorical over this many pedal values (one mode, not the average; 0: MSE)")
     p.add_argument("--steer-nll-beta", type=float, default=d.steer_nll_beta,
                    help="with --pedal-bins: beta of the steer's beta-NLL (0: plain NLL; 1: squared-error gradients)")
+    p.add_argument("--bc-start-weight", type=float, default=d.bc_start_weight,
+                   help="BC batches draw frames where the teacher starts the bus (below 1 m/s, pedal on) this "
+                        "many times as often (1: uniform)")
     p.add_argument("--reward-without", nargs="*", default=[], choices=("r_b", "r_h", "r_t", "r_l"),
                    help="reward terms to drop (ablations)")
     p.add_argument("--blend", type=float, default=d.blend, help="weight of Q_w in the critic target (unicve)")
@@ -614,7 +619,7 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,
                        world_model=a.world_model, bc_data=tuple(a.bc_data), bc_steps=a.bc_steps, bc_lambda=a.bc_lambda,
-                       steer_nll_beta=a.steer_nll_beta,
+                       steer_nll_beta=a.steer_nll_beta, bc_start_weight=a.bc_start_weight,
                        demo_ratio=a.demo_ratio, target_entropy=a.target_entropy,
                        batch_size=a.batch_size, updates_per_frame=a.updates_per_frame,
                        frames_per_batch=a.frames_per_batch, init_random_frames=a.init_random_frames, lr=a.lr,

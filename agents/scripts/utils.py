@@ -112,6 +112,29 @@ def bc_dataset(paths: tuple[str, ...], keys: list[str], ds=None) -> TensorDict:
     return out
 
 
+#: below this speed (m/s) a frame whose teacher drives on (throttle > brake) is the bus starting
+STARTING_SPEED = 1.0
+
+
+def starting_frames(speed: torch.Tensor, pedal: torch.Tensor) -> torch.Tensor:
+    """Frames where the bus stands or creeps and the teacher's pedal ``throttle - brake`` drives on: the
+    moment a stop ends (a light turns green, the oncoming car has passed, the passenger is aboard). Why they
+    get their own name: a stop gives one or two of them against hundreds of standing frames, so a clone
+    learns to stay."""
+    return (speed.abs() < STARTING_SPEED) & (pedal > 0)
+
+
+def bc_sample_weights(data: TensorDict, start_weight: float) -> torch.Tensor | None:
+    """Per-frame sampling weights of BC data: ``start_weight`` for :func:`starting_frames`, 1 elsewhere;
+    None (uniform) at weight 1."""
+    if start_weight == 1.0:
+        return None
+    a = data["expert_action"]
+    w = torch.ones(len(data))
+    w[starting_frames(data["ego_state"][:, 0], a[:, 0] - a[:, 1])] = start_weight
+    return w
+
+
 def expert_replay(cfg: TrainConfig, ds) -> TensorDict:
     """The transitions of the loaded expert datasets ``ds`` with the keys, dtypes, reward and episode
     ends this run's training environment gives (:mod:`agents.rl.expert_replay`)."""
@@ -209,6 +232,7 @@ def load_policy(path: str | Path):
     return actor, payload
 
 
-__all__ = ["CHECKPOINT", "POLICY", "bc_dataset", "bc_loss", "bc_step", "env_kwargs", "expert_replay",
+__all__ = ["CHECKPOINT", "POLICY", "STARTING_SPEED", "bc_dataset", "bc_loss", "bc_sample_weights", "bc_step", "env_kwargs", "expert_replay",
            "init_lazy_modules", "load_checkpoint", "load_policy", "make_loss", "make_networks", "make_optimisers",
-           "make_train_env", "policy_payload", "rng_state", "save_checkpoint", "set_rng_state", "train_seed"]
+           "make_train_env", "policy_payload", "rng_state", "save_checkpoint", "set_rng_state", "starting_frames",
+           "train_seed"]
