@@ -59,6 +59,15 @@ NO_ONCOMING = (0.0, ONCOMING_HORIZON_M, 0.0, 0.0)
 #: route's heading it must point (rad) to count as driving against it
 ONCOMING_D_M = (1.0, 6.0)
 ONCOMING_MIN_HEADING = 2.0 * np.pi / 3.0
+#: The ``lead_ahead`` observable: the nearest actor (vehicle, pedestrian, anything) in the bus's corridor
+#: ahead within this many metres along the route, [present, gap from the bus front to the actor's near
+#: end, its speed along the route, its lateral offset from the bus's own, 1 if a pedestrian]. The actors
+#: rows hold the same actor, but a clone that reads them through a set encoder was seen to drive into
+#: standing vehicles (the bay's other bus, the narrow road's truck): the gap is what a driver brakes on.
+LEAD_HORIZON_M = 100.0
+NO_LEAD = (0.0, LEAD_HORIZON_M, 0.0, 0.0, 0.0)
+#: an actor is in the corridor when its centre is within half the bus width + half its own width + this
+LEAD_MARGIN_M = 0.3
 #: The ``actors`` observable: this many nearest actors within ACTOR_RANGE_M, rows
 #: [present, x, y, yaw, vx, vy, length, width] in the ego frame (velocity relative to the bus).
 ACTOR_SLOTS = 8
@@ -459,6 +468,7 @@ class DrivingTask(composer.Task):
             "actors": observable.Generic(self._obs_actors),
             "bus_stop_ahead": observable.Generic(self._obs_bus_stop),
             "oncoming_ahead": observable.Generic(self._obs_oncoming),
+            "lead_ahead": observable.Generic(self._obs_lead),
         }
         for o in obs.values():
             o.enabled = True
@@ -548,6 +558,24 @@ class DrivingTask(composer.Task):
             return np.array(NO_ONCOMING, np.float32)
         k = np.flatnonzero(ok)[np.argmin(gap[ok])]
         return np.array([1.0, max(gap[k], 0.0), toward[k], f.d[k]], np.float32)
+
+    def _obs_lead(self, physics) -> np.ndarray:
+        """The nearest actor in the bus's path (see ``LEAD_HORIZON_M``): what a driver keeps a gap to."""
+        w = self._world_for(physics)
+        if w.n_actors == 0:
+            return np.array(NO_LEAD, np.float32)
+        s, d, v = self.actors_on_route(w)
+        front = self.front_s(w)
+        half = 0.5 * w.actor_size[:, 0]
+        gap = s - half - front
+        off = d - w.route_d
+        ok = (gap > -2.0 * half) & (gap <= LEAD_HORIZON_M) \
+            & (np.abs(off) < 0.5 * (self.bus.spec.width + w.actor_size[:, 1]) + LEAD_MARGIN_M)
+        if not ok.any():
+            return np.array(NO_LEAD, np.float32)
+        k = np.flatnonzero(ok)[np.argmin(gap[ok])]
+        return np.array([1.0, max(gap[k], 0.0), v[k], off[k], float(w.actor_kind[k] == int(Semantic.PEDESTRIAN))],
+                        np.float32)
 
     def _obs_actors(self, physics) -> np.ndarray:
         """The ACTOR_SLOTS nearest actors within ACTOR_RANGE_M, nearest first, in the ego frame:

@@ -28,6 +28,11 @@ class PolicyDriver:
         self.path = p
         self.actor, self.payload = load_policy(p)
         self.bev_pool = int(self.payload["bev_pool"])
+        from agents.rl.modules import NetworkConfig
+
+        # the state vectors the network reads (in_keys less the BEV and the intentions, made here)
+        self._obs_keys = [k for k in NetworkConfig(**self.payload["network"]).in_keys()
+                          if k not in ("bev", "pedestrian_intent")]
         self.intention_obs = self.payload["intention_obs"] or None
         if intention is not None:
             if self.intention_obs is None:
@@ -64,12 +69,7 @@ class PolicyDriver:
 
         net = self.payload["network"]
         obs = timestep.observation
-        keys = ["ego_state", "route_ahead", "stop_line_ahead", "actors"]
-        if net.get("bus_stop"):
-            keys.append("bus_stop_ahead")
-        if net.get("oncoming"):
-            keys.append("oncoming_ahead")
-        td = {k: torch.as_tensor(np.asarray(obs[k], np.float32)) for k in keys}
+        td = {k: torch.as_tensor(np.asarray(obs[k], np.float32)) for k in self._obs_keys}
         if net.get("bev"):
             bev = torch.as_tensor(np.asarray(obs["bev"], np.float32))
             td["bev"] = pool_bev(bev, self.bev_pool) if self.bev_pool > 1 else bev

@@ -38,6 +38,9 @@ ACTOR_SCALE = (1.0, 50.0, 50.0, 3.1416, 10.0, 10.0, 10.0, 5.0)
 BUS_STOP_SCALE = (1.0, 50.0, 50.0, 4.0)
 #: divide each oncoming_ahead column by this: present, gap from the bus front, speed toward the bus, offset
 ONCOMING_SCALE = (1.0, 50.0, 10.0, 4.0)
+#: divide each lead_ahead column by this: present, gap from the bus front, speed along the route, offset,
+#: pedestrian
+LEAD_SCALE = (1.0, 50.0, 10.0, 4.0, 1.0)
 #: pedestrian_intent rows: present, x, y, P(pickup), P(yield)
 INTENT_SCALE = (1.0, 50.0, 50.0, 1.0, 1.0)
 
@@ -51,7 +54,9 @@ class NetworkConfig:
     the state MLP sees directly is easier to learn); ``bus_stop``: the ``bus_stop_ahead`` observation
     (where the next bay is: without it a policy cannot know where a pickup counts); ``oncoming``: the
     ``oncoming_ahead`` observation (the nearest car coming in the opposite lane out to 150 m: the narrow
-    road's pass needs more than the actors' 60 m); ``last_action``: the last throttle, brake and steer in
+    road's pass needs more than the actors' 60 m); ``lead``: the ``lead_ahead`` observation (the nearest
+    actor in the bus's corridor ahead, out to 100 m: the gap a driver brakes on, straight into the state
+    MLP); ``last_action``: the last throttle, brake and steer in
     ``ego_state`` (off, a clone cannot copy its own last action, the copycat failure of imitation; the
     speed and acceleration still say what the bus is doing; docs/learning/dagger.md measures it);
     ``pedal_bins``: 0 for the TanhNormal actor (SAC, UniCVE, BC by MSE); N >= 3 for behaviour cloning
@@ -70,6 +75,7 @@ class NetworkConfig:
     intent_summary: bool = False
     bus_stop: bool = False
     oncoming: bool = False
+    lead: bool = False
     last_action: bool = True
     pedal_bins: int = 0
 
@@ -97,6 +103,8 @@ class NetworkConfig:
             keys.append("bus_stop_ahead")
         if self.oncoming:
             keys.append("oncoming_ahead")
+        if self.lead:
+            keys.append("lead_ahead")
         if self.intention:
             keys.append("pedestrian_intent")
         if self.bev:
@@ -226,7 +234,9 @@ class ObservationEncoder(nn.Module):
         self.register_buffer("ego_scale", torch.tensor(EGO_SCALE[:self.ego_width]), persistent=False)
         self.register_buffer("bus_stop_scale", torch.tensor(BUS_STOP_SCALE), persistent=False)
         self.register_buffer("oncoming_scale", torch.tensor(ONCOMING_SCALE), persistent=False)
-        width_in = self.ego_width + 20 + 4 + 4 * config.bus_stop + 4 * config.oncoming + 2 * config.intent_summary
+        self.register_buffer("lead_scale", torch.tensor(LEAD_SCALE), persistent=False)
+        width_in = (self.ego_width + 20 + 4 + 4 * config.bus_stop + 4 * config.oncoming + len(LEAD_SCALE) * config.lead
+                    + 2 * config.intent_summary)
         self.state = mlp(width_in, h, h)
         self.actors = SetEncoder(8, config.actor_feat, h, ACTOR_SCALE)
         width = h + config.actor_feat
@@ -248,6 +258,9 @@ class ObservationEncoder(nn.Module):
             k += 1
         if self.config.oncoming:
             state.append(extra[k] / self.oncoming_scale)
+            k += 1
+        if self.config.lead:
+            state.append(extra[k] / self.lead_scale)
             k += 1
         intent = extra[k] if self.config.intention else None
         k += int(intent is not None)

@@ -83,6 +83,7 @@ class DaggerConfig:
     teacher: str = "expert"  # the driver that labels the DAgger episodes (expert_on_request: see dagger.md)
     bus_stop_obs: bool = True  # the policies see the next bus bay (bus_stop_ahead)
     oncoming_obs: bool = False  # the policies see the nearest car coming in the opposite lane (oncoming_ahead)
+    lead_obs: bool = False  # the policies see the nearest actor in the bus's corridor ahead (lead_ahead)
     intent_summary: bool = False  # NetworkConfig.intent_summary (with intention_obs)
     last_action_obs: bool = True  # NetworkConfig.last_action: the policies see their last action
     pedal_bins: int = 0  # NetworkConfig.pedal_bins: 0 clones by MSE, N >= 3 with a categorical pedal
@@ -152,7 +153,8 @@ class DaggerConfig:
                            steer_nll_beta=self.steer_nll_beta, bc_start_weight=self.bc_start_weight,
                            network=NetworkConfig(intention=self.intention_obs is not None,
                                                  intent_summary=self.intent_summary, bus_stop=self.bus_stop_obs,
-                                                 oncoming=self.oncoming_obs, last_action=self.last_action_obs,
+                                                 oncoming=self.oncoming_obs, lead=self.lead_obs,
+                                                 last_action=self.last_action_obs,
                                                  pedal_bins=self.pedal_bins))
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,6 +169,7 @@ class DaggerConfig:
         d.setdefault("bus_stop_obs", False)  # runs from before the bus_stop_ahead observation
         d.setdefault("intent_summary", False)
         d.setdefault("oncoming_obs", False)
+        d.setdefault("lead_obs", False)
         d.setdefault("last_action_obs", True)
         d.setdefault("pedal_bins", 0)
         d.setdefault("steer_nll_beta", 0.0)
@@ -486,6 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="policies without the next bus bay (bus_stop_ahead), as before it existed")
     p.add_argument("--oncoming-obs", action="store_true",
                    help="policies see the nearest car coming in the opposite lane out to 150 m (oncoming_ahead)")
+    p.add_argument("--lead-obs", action="store_true",
+                   help="policies see the nearest actor in the bus's corridor ahead out to 100 m (lead_ahead)")
     p.add_argument("--intent-summary", action="store_true",
                    help="with --intention-obs: the highest P(pickup), P(yield) straight into the state MLP too")
     p.add_argument("--no-last-action", dest="last_action_obs", action="store_false",
@@ -514,7 +519,8 @@ def main(argv: list[str] | None = None) -> int:
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
-                           oncoming_obs=a.oncoming_obs, last_action_obs=a.last_action_obs,
+                           oncoming_obs=a.oncoming_obs, lead_obs=a.lead_obs,
+                           last_action_obs=a.last_action_obs,
                            pedal_bins=a.pedal_bins, steer_nll_beta=a.steer_nll_beta,
                            bc_start_weight=a.bc_start_weight)
     except ValueError as e:

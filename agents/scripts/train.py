@@ -573,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give the policy the next bus bay (bus_stop_ahead: where a pickup can count)")
     p.add_argument("--oncoming-obs", action="store_true",
                    help="give the policy the nearest car coming in the opposite lane out to 150 m (oncoming_ahead)")
+    p.add_argument("--lead-obs", action="store_true",
+                   help="give the policy the nearest actor in its corridor ahead out to 100 m (lead_ahead)")
     p.add_argument("--no-last-action", dest="last_action", action="store_false",
                    help="the policy without its last throttle, brake and steer (ego_state's last three columns)")
     p.add_argument("--pedal-bins", type=int, default=d.network.pedal_bins,
@@ -614,7 +616,8 @@ def config_from_args(a: argparse.Namespace) -> TrainConfig:
 
     net = NetworkConfig(bev=a.bev, knn_k=a.knn_k, intention=a.intention_obs is not None,
                         intent_summary=a.intent_summary, bus_stop=a.bus_stop_obs,
-                        oncoming=a.oncoming_obs, last_action=a.last_action, pedal_bins=a.pedal_bins)
+                        oncoming=a.oncoming_obs, lead=a.lead_obs, last_action=a.last_action,
+                        pedal_bins=a.pedal_bins)
     return TrainConfig(algo=a.algo, task=a.task, curriculum=tuple(a.curriculum), frames=a.frames, seed=a.seed,
                        workers=a.workers, backend=a.backend, network=net, intention_obs=a.intention_obs,
                        reward_without=tuple(a.reward_without), blend=a.blend, wm_horizon=a.wm_horizon,

@@ -59,6 +59,8 @@ def init_lazy_modules(cfg: TrainConfig, actor, qvalue) -> None:
         td["bus_stop_ahead"] = torch.zeros(1, 4)
     if n.oncoming:
         td["oncoming_ahead"] = torch.zeros(1, 4)
+    if n.lead:
+        td["lead_ahead"] = torch.zeros(1, 5)
     if n.intention:
         td["pedestrian_intent"] = torch.zeros(1, INTENT_ROWS, 5)
     if n.bev:
