@@ -417,3 +417,21 @@ def test_same_seed_same_traffic():
     c = traj(envs[1])  # the next episode draws a new scene
     assert np.array_equal(a, b)
     assert not np.array_equal(b, c)
+
+
+def test_a_vehicle_told_to_stand_stays_where_it_stands():
+    """v0_override 0 (the narrow road's parked truck, the bay's other bus): no lurch from rest."""
+    p = IDMParams()
+    np.testing.assert_array_equal(idm.free_road(np.array([0.0, 0.0]), np.array([0.0, 5e-4]), p), [0.0, 0.0])
+    assert idm.free_road(np.array([0.2]), np.array([0.0]), p)[0] == -idm.MAX_DECEL
+    env = tasks.load("narrow_road_encounter", seed=1000000)
+    env.reset()
+    task = env.task
+    sc = next(s for s in task.scenarios if s.name == "narrow_road")
+    i = list(task._world.actor_names).index(task.fleet.names[sc.truck])
+    start = task._world.actor_pose[i].copy()
+    for _ in range(300):  # 30 s with the bus braking at its start
+        env.step(np.array([0.0, 1.0, 0.0]))
+        assert abs(task.traffic.v_cmd[sc.truck]) == 0.0
+    assert np.hypot(*(task._world.actor_pose[i, :2] - start[:2])) < 0.01
+    env.close()

@@ -71,9 +71,13 @@ def desired_gap(v, dv, p: IDMParams) -> np.ndarray:
 
 
 def free_road(v, v0, p: IDMParams) -> np.ndarray:
-    """a_max [1 - (v / v0)^delta], floored at -MAX_DECEL (a tiny v0 brakes hard)."""
+    """a_max [1 - (v / v0)^delta], floored at -MAX_DECEL (a tiny v0 brakes hard). A desired speed
+    below 1 mm/s means "stand": braking while moving, nothing once standing (0 / 0 read as 0 gave a
+    parked vehicle a_max from rest, and it crept forward 2 m a minute in lurches of 0.14 m/s)."""
     v = np.maximum(v, 0.0)
+    v0 = np.asarray(v0, dtype=float)
     ratio = np.minimum(v / np.maximum(v0, 1e-3), 3.0)
+    ratio = np.where(v0 < 1e-3, np.where(v > 0.0, 3.0, 1.0), ratio)
     return np.maximum(p.max_accel * (1.0 - ratio ** p.delta), -MAX_DECEL)
 
 
