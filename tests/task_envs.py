@@ -65,3 +65,20 @@ class TaskEnvs:
                     yield np.array([rng.uniform(0, 1), rng.uniform(0, 0.3), rng.uniform(-0.3, 0.3)])
 
         return Conformance
+
+
+def expert_steps(name: str, seed: int, steps: int):
+    """The expert driving task ``name`` from ``reset``: yields (env, timestep) after each of ``steps`` steps,
+    then closes the environment."""
+    from agents.drivers import make_driver
+
+    env = tasks.load(name, seed=seed)
+    drv = make_driver("expert")
+    ts = env.reset()
+    drv.reset(env)
+    try:
+        for _ in range(steps):
+            ts = env.step(drv.act(ts))
+            yield env, ts
+    finally:
+        env.close()

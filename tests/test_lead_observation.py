@@ -6,21 +6,16 @@ import numpy as np
 import torch
 
 import tasks
-from agents.drivers import make_driver
+from tests.task_envs import expert_steps
 from agents.rl.modules import NetworkConfig
 from tasks.base import LEAD_HORIZON_M, NO_LEAD
 
 
 def test_the_narrow_roads_truck_is_the_lead_until_the_bus_pulls_out_past_it():
-    env = tasks.load("narrow_road_encounter", seed=1000000)
-    drv = make_driver("expert")
-    ts = env.reset()
-    drv.reset(env)
-    task = env.task
-    sc = next(s for s in task.scenarios if s.name == "narrow_road")
     truck_leads = free = 0
-    for _ in range(300):
-        ts = env.step(drv.act(ts))
+    for env, ts in expert_steps("narrow_road_encounter", 1000000, 300):
+        task = env.task
+        sc = next(s for s in task.scenarios if s.name == "narrow_road")
         obs = ts.observation["lead_ahead"]
         assert obs.shape == (5,) and obs.dtype == np.float32
         w = task._world
@@ -36,7 +31,6 @@ def test_the_narrow_roads_truck_is_the_lead_until_the_bus_pulls_out_past_it():
         elif gap < 0.0 and not in_lane and obs[0] == 0.0:
             free += 1  # beside or past it in the opposite lane: nothing in the corridor
     assert truck_leads > 100 and free > 10
-    env.close()
 
 
 def test_nothing_leads_on_an_empty_town_and_the_lead_car_is_followed():
@@ -46,18 +40,12 @@ def test_nothing_leads_on_an_empty_town_and_the_lead_car_is_followed():
         ts = env.step(np.array([0.3, 0.0, 0.0]))
         assert tuple(ts.observation["lead_ahead"]) == NO_LEAD
     env.close()
-    env = tasks.load("car_following", seed=3)
-    drv = make_driver("expert")
-    ts = env.reset()
-    drv.reset(env)
-    for _ in range(30):
-        ts = env.step(drv.act(ts))
+    for env, ts in expert_steps("car_following", 3, 30):
         o = ts.observation["lead_ahead"]
         w = env.task._world
         assert o[0] == 1.0 and 0.0 < o[1] < 60.0 and abs(o[3]) < 1.0
         np.testing.assert_allclose(o[2], w.actor_velocity[0, 0] * np.cos(w.actor_pose[0, 2])
                                    + w.actor_velocity[0, 1] * np.sin(w.actor_pose[0, 2]), atol=0.5)
-    env.close()
 
 
 def test_lead_reaches_the_state_mlp_after_oncoming():

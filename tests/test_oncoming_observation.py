@@ -5,20 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 import tasks
-from agents.drivers import make_driver
+from tests.task_envs import expert_steps
 from tasks.base import ACTOR_RANGE_M, NO_ONCOMING, ONCOMING_HORIZON_M
 
 
 def test_the_narrow_roads_oncoming_car_is_seen_before_the_actors_see_it():
-    env = tasks.load("narrow_road_encounter", seed=1000000)
-    drv = make_driver("expert")
-    ts = env.reset()
-    drv.reset(env)
-    task = env.task
-    sc = next(s for s in task.scenarios if s.name == "narrow_road")
     seen_beyond_actors = checked = 0
-    for _ in range(400):
-        ts = env.step(drv.act(ts))
+    for env, ts in expert_steps("narrow_road_encounter", 1000000, 400):
+        task = env.task
+        sc = next(s for s in task.scenarios if s.name == "narrow_road")
         obs = ts.observation["oncoming_ahead"]
         assert obs.shape == (4,) and obs.dtype == np.float32
         gt = sc.ground_truth(task, task._world)
@@ -38,7 +33,6 @@ def test_the_narrow_roads_oncoming_car_is_seen_before_the_actors_see_it():
         checked += 1
         seen_beyond_actors += gap > ACTOR_RANGE_M + 5.0
     assert checked > 100 and seen_beyond_actors > 20
-    env.close()
 
 
 def test_nothing_oncoming_on_an_empty_town_and_cars_ahead_in_the_same_direction_do_not_count():
@@ -48,12 +42,6 @@ def test_nothing_oncoming_on_an_empty_town_and_cars_ahead_in_the_same_direction_
         ts = env.step(np.array([0.3, 0.0, 0.0]))
         assert tuple(ts.observation["oncoming_ahead"]) == NO_ONCOMING
     env.close()
-    env = tasks.load("car_following", seed=3)  # a lead car ahead in the bus's own lane
-    drv = make_driver("expert")
-    ts = env.reset()
-    drv.reset(env)
-    for _ in range(30):
-        ts = env.step(drv.act(ts))
+    for env, ts in expert_steps("car_following", 3, 30):
         o = ts.observation["oncoming_ahead"]
         assert o[0] == 0.0 or o[3] > 1.0  # whatever it reports lies left of the route, not the lead car
-    env.close()
