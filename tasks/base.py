@@ -342,7 +342,7 @@ class DrivingTask(composer.Task):
             return cached[1]
         spec = self.bus.spec
         if w.n_actors:
-            near = np.flatnonzero(np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T) < CONFLICT_RANGE_M)
+            near = (np.hypot(*(w.actor_pose[:, :2] - w.ego_pose[:2]).T) < CONFLICT_RANGE_M).nonzero()[0]
         else:
             near = np.zeros(0, int)
         pred = self.predict_actors(w)[near]
@@ -402,7 +402,7 @@ class DrivingTask(composer.Task):
                 continue
             behind = near & (a_lane == ln) & (s_a + half_len < rear)
             if behind.any():
-                k = np.flatnonzero(behind)[np.argmax(s_a[behind])]
+                k = behind.nonzero()[0][s_a[behind].argmax()]
                 gap = float(rear - (s_a[k] + half_len[k]))
                 out[key] = float(time_headway(gap, max(float(v_a[k]), 0.0)))
         conf = self.crossing_conflicts(w)
@@ -542,7 +542,7 @@ class DrivingTask(composer.Task):
         # cheap filters before the route projection: vehicles near, not behind, not pointing the bus's way
         near = (w.actor_kind == int(Semantic.VEHICLE)) & (np.abs(dx) < reach) & (np.abs(dy) < reach) \
             & (dx * np.cos(yaw) + dy * np.sin(yaw) > -20.0) & (np.cos(w.actor_pose[:, 2] - yaw) < 0.0)
-        idx = np.flatnonzero(near)
+        idx = near.nonzero()[0]
         if len(idx) == 0:
             return np.array(NO_ONCOMING, np.float32)
         front = w.route_s + self.bus.spec.wheelbase + self.bus.spec.front_overhang
@@ -556,7 +556,7 @@ class DrivingTask(composer.Task):
             & (off > ONCOMING_MIN_HEADING)
         if not ok.any():
             return np.array(NO_ONCOMING, np.float32)
-        k = np.flatnonzero(ok)[np.argmin(gap[ok])]
+        k = ok.nonzero()[0][gap[ok].argmin()]
         return np.array([1.0, max(gap[k], 0.0), toward[k], f.d[k]], np.float32)
 
     def _obs_lead(self, physics) -> np.ndarray:
@@ -573,7 +573,7 @@ class DrivingTask(composer.Task):
             & (np.abs(off) < 0.5 * (self.bus.spec.width + w.actor_size[:, 1]) + LEAD_MARGIN_M)
         if not ok.any():
             return np.array(NO_LEAD, np.float32)
-        k = np.flatnonzero(ok)[np.argmin(gap[ok])]
+        k = ok.nonzero()[0][gap[ok].argmin()]
         return np.array([1.0, max(gap[k], 0.0), v[k], off[k], float(w.actor_kind[k] == int(Semantic.PEDESTRIAN))],
                         np.float32)
 

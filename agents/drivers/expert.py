@@ -161,7 +161,7 @@ class Leader:
         ahead = inside & (sit.actor_s > sit.front - 0.5 * spec.length) & (gap < 150.0)
         if not ahead.any():
             return []
-        k = np.flatnonzero(ahead)[np.argmin(gap[ahead])]
+        k = ahead.nonzero()[0][gap[ahead].argmin()]
         return [Limit("leader", gap=float(gap[k]), gap_speed=float(sit.actor_v[k]))]
 
 
@@ -222,7 +222,7 @@ class CrossingTraffic:
         t_out = travel_time(conf.s + wid + 1.0 - sit.rear, sit.v, 1.0, sit.v_cruise)
         clash = crossing & (conf.t_enter < t_out + cfg.crossing_margin_s) & \
             (conf.t_exit > t_in - cfg.crossing_margin_s)
-        for k in np.flatnonzero(clash):
+        for k in clash.nonzero()[0]:
             gap = float(conf.s[k] - cfg.yield_distance_m - sit.front)
             need = sit.v ** 2 / (2.0 * max(gap, 0.1))
             if gap < -0.5 or need > cfg.commit_decel:
@@ -320,8 +320,8 @@ class LaneChangePlanner:
             (sit.actor_s - sit.front < 150.0)
         if not ahead.any():
             return None
-        k = np.flatnonzero(ahead)
-        return int(k[np.argmin(sit.actor_s[k])])
+        k = ahead.nonzero()[0]
+        return int(k[sit.actor_s[k].argmin()])
 
     def gaps_ok(self, sit: Situation, cfg: ExpertConfig, d_lane: float, relaxed: bool = False) -> bool:
         """Acceptable gaps in the lane at offset ``d_lane``: THW and TTC to its leader and follower, nobody
@@ -337,7 +337,7 @@ class LaneChangePlanner:
             return False
         ahead = inside & (lo >= sit.front + 1.0) & (lo - sit.front < 150.0)
         if ahead.any():
-            j = np.flatnonzero(ahead)[np.argmin(lo[ahead])]
+            j = ahead.nonzero()[0][lo[ahead].argmin()]
             gap, vl = lo[j] - sit.front, max(sit.actor_v[j], 0.0)
             if gap < k * max(cfg.lc_lead_gap_m, cfg.lc_lead_thw_s * sit.v):
                 return False
@@ -345,7 +345,7 @@ class LaneChangePlanner:
                 return False
         behind = inside & (hi <= sit.rear - 1.0) & (sit.rear - hi < 150.0)
         if behind.any() and self.check_followers:
-            j = np.flatnonzero(behind)[np.argmax(hi[behind])]
+            j = behind.nonzero()[0][hi[behind].argmax()]
             gap, vf = sit.rear - hi[j], max(sit.actor_v[j], 0.0)
             need = max(cfg.lc_follow_gap_m, cfg.lc_follow_thw_s * vf) + cfg.lc_closing_s * max(vf - sit.v, 0.0)
             if gap < k * need:

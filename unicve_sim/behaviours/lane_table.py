@@ -134,6 +134,8 @@ class LaneTable:
         self._seg_start = np.where(self.valid[:, 1:], self.s0[:, 1:], np.inf)
         self._seg_table = np.stack([self.x0, self.y0, self.h0, self.k, self.s0, self.cos_h0, self.sin_h0], axis=-1)
         self.any_arc = np.any(np.abs(self.k) > 1e-12, axis=1)
+        self._line_seg = np.abs(self.k) < 1e-12
+        self._k_safe = np.where(self._line_seg, 1.0, self.k)
         self.end_x, self.end_y, _ = _point_on(self.x0, self.y0, self.h0, self.k, self.seg_len)
         lo, hi = [], []
         for lane in lanes:
@@ -160,14 +162,16 @@ class LaneTable:
         (the rest read ``s = nan``, ``d = inf``): a vehicle only needs the lanes it can touch.
         """
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        if not np.all(np.isfinite(pts)):
+        if not np.isfinite(pts).all():
             raise ValueError(f"project expects finite points, got {pts.tolist()}")
         n_pts, n = len(pts), len(self)
         if radius is None:
             pi, li = np.divmod(np.arange(n_pts * n), n)
         else:
             lo, hi = self.bbox_lo - radius, self.bbox_hi + radius
-            near = np.all((pts[:, None, :] >= lo[None]) & (pts[:, None, :] <= hi[None]), axis=2)
+            px, py = pts[:, 0:1], pts[:, 1:2]
+            # x and y tested apart: np.all over an axis of two costs more than the comparisons
+            near = (px >= lo[:, 0]) & (px <= hi[:, 0]) & (py >= lo[:, 1]) & (py <= hi[:, 1])
             pi, li = np.nonzero(near)
         s_out = np.full((n_pts, n), np.nan)
         d_out = np.full((n_pts, n), np.inf)
@@ -190,8 +194,8 @@ class LaneTable:
         dx, dy = px - x0, py - y0
         s_loc = np.minimum(np.maximum(dx * c + dy * sn, 0.0), L)
         arc = self.any_arc[li]
-        if np.any(arc):  # arcs only where a lane has one (connectors): lines are the common case
-            a = np.flatnonzero(arc)
+        if arc.any():  # arcs only where a lane has one (connectors): lines are the common case
+            a = arc.nonzero()[0]
             ka = k[a]
             is_arc = np.abs(ka) > 1e-12
             kk = np.where(is_arc, ka, 1.0)
@@ -204,10 +208,15 @@ class LaneTable:
             nearer_start = np.hypot(px[a] - x0[a], py[a] - y0[a]) < np.hypot(px[a] - ex, py[a] - ey)
             s_arc = np.where(s_arc > L[a], np.where(nearer_start, 0.0, L[a]), s_arc)
             s_loc[a] = np.where(is_arc, s_arc, s_loc[a])
-        fx, fy, fh = _point_on(x0, y0, h0, k, s_loc)
+        # _point_on with the segments' cos/sin of h0 and line masks looked up instead of recomputed
+        fh = h0 + k * s_loc
+        small = self._line_seg[li]
+        ks = self._k_safe[li]
+        fx = np.where(small, x0 + s_loc * c, x0 + (np.sin(fh) - sn) / ks)
+        fy = np.where(small, y0 + s_loc * sn, y0 - (np.cos(fh) - c) / ks)
         dist2 = (px - fx) ** 2 + (py - fy) ** 2
         dist2 = np.where(self.valid[li], dist2, np.inf)
-        j = np.argmin(dist2, axis=1)
+        j = dist2.argmin(axis=1)
         r = np.arange(len(li))
         hx, hy, hh = fx[r, j], fy[r, j], fh[r, j]
         s = self.s0[li, j] + s_loc[r, j]
@@ -220,13 +229,20 @@ class LaneTable:
         s = np.where((s >= length - 1e-9) & (t > 0), length + t, s)
         return s, d, np.mod(hh + np.pi, TWO_PI) - np.pi
 
-    def pose_at(self, lane: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """``(..., 3)`` x, y, heading at ``s`` on ``lane`` (broadcast together); extended past the ends."""
+    @staticmethod
+    def _lane_s(lane, s) -> tuple[np.ndarray, np.ndarray]:
+        """``lane`` and ``s`` as int and float arrays of one shape (broadcast only when they differ)."""
         lane = np.asarray(lane, dtype=int)
         s = np.asarray(s, dtype=float)
-        lane, s = np.broadcast_arrays(lane, s)
+        if lane.shape != s.shape:
+            lane, s = np.broadcast_arrays(lane, s)
+        return lane, s
+
+    def pose_at(self, lane: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """``(..., 3)`` x, y, heading at ``s`` on ``lane`` (broadcast together); extended past the ends."""
+        lane, s = self._lane_s(lane, s)
         sc = np.minimum(np.maximum(s, 0.0), self.length[lane])
-        seg = np.sum(sc[..., None] >= self._seg_start[lane], axis=-1)
+        seg = (sc[..., None] >= self._seg_start[lane]).sum(axis=-1)
         tab = self._seg_table[lane, seg]  # (..., 7): x0, y0, h0, k, s0, cos h0, sin h0
         x0, y0, h0, k = tab[..., 0], tab[..., 1], tab[..., 2], tab[..., 3]
         ds = sc - tab[..., 4]
@@ -245,11 +261,9 @@ class LaneTable:
         return out
 
     def curvature_at(self, lane: np.ndarray, s: np.ndarray) -> np.ndarray:
-        lane = np.asarray(lane, dtype=int)
-        s = np.asarray(s, dtype=float)
-        lane, s = np.broadcast_arrays(lane, s)
+        lane, s = self._lane_s(lane, s)
         sc = np.minimum(np.maximum(s, 0.0), self.length[lane])
-        seg = np.sum(sc[..., None] >= self._seg_start[lane], axis=-1)
+        seg = (sc[..., None] >= self._seg_start[lane]).sum(axis=-1)
         on = (s >= 0) & (s <= self.length[lane])
         return np.where(on, self.k[lane, seg], 0.0)
 

@@ -93,13 +93,13 @@ def path_conflicts(route: Route, predicted: np.ndarray, times: np.ndarray, s_ran
         hw = hw + widen(s)
     margin = np.abs(d - ref) - hw  # < 0 inside the corridor
     inside = (margin < 0) & (s > s_range[0]) & (s < s_range[1]) & np.isfinite(pred[..., 0])
-    first = np.argmax(inside, axis=1)
+    first = inside.argmax(axis=1)
     any_in = inside.any(axis=1) & ~inside[:, 0]
     rows = np.arange(n)
     # exit: first sample after entry that is outside again
     outside_after = ~inside & (np.arange(T)[None, :] > first[:, None])
     has_exit = outside_after.any(axis=1)
-    exit_idx = np.argmax(outside_after, axis=1)
+    exit_idx = outside_after.argmax(axis=1)
     # entry time interpolated on the lateral margin between the last sample outside and the first inside
     prev = np.maximum(first - 1, 0)
     m0, m1 = margin[rows, prev], margin[rows, first]

@@ -344,7 +344,7 @@ class TrafficController:
     def _locate(self, idx: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lane, s on it) of the points ``dist (len(idx), m)`` ahead of the plan start, per vehicle."""
         start = self.plan_start[idx]  # (k, K)
-        col = np.sum(dist[..., None] >= start[:, None, 1:], axis=-1)  # inf slots never counted
+        col = (dist[..., None] >= start[:, None, 1:]).sum(axis=-1)  # inf slots never counted
         rows = np.arange(len(idx))[:, None]
         return self.plan[idx][rows, col], dist - start[rows, col]
 
@@ -380,14 +380,14 @@ class TrafficController:
         # this vehicle on its own lane; advance plans past lane ends; leave the town at dead ends
         s_i = np.zeros(n)
         d_i = np.zeros(n)
-        act = np.flatnonzero(self.active)
+        act = self.active.nonzero()[0]
         if len(act):
             s_i[act], d_i[act], _ = lt.project_on(a_xy[fleet_ag[act]], self.plan[act, 0])
         for _ in range(3):
             adv = self.active & (self.plan[:, 1] >= 0) & (s_i > lt.length[np.maximum(self.plan[:, 0], 0)])
             if not adv.any():
                 break
-            ia = np.flatnonzero(adv)
+            ia = adv.nonzero()[0]
             self.plan[ia, :-1] = self.plan[ia, 1:]
             self.plan[ia, -1] = -1
             self.src_lane[ia] = -1
@@ -397,7 +397,7 @@ class TrafficController:
         gone = self.active & (self.plan[:, 1] < 0) & (s_i > lt.length[np.maximum(self.plan[:, 0], 0)]
                                                         - 0.5 * length)
         if gone.any():
-            self.park(physics, np.flatnonzero(gone))
+            self.park(physics, gone.nonzero()[0])
             self.respawn_timer[gone] = RESPAWN_DELAY_S
             a_active[fleet_ag] = self.active
 
@@ -427,14 +427,14 @@ class TrafficController:
         dist = start[None] + sig - s_i[None, :, None]
         dist = np.where(oc & (dist > 0.0) & (dist < cfg.lookahead_m), dist, np.inf)
         dist[fleet_ag, np.arange(n), :] = np.inf
-        kbest = np.argmin(dist, axis=2)  # (A, n)
+        kbest = dist.argmin(axis=2)  # (A, n)
         ai, vi = np.indices(kbest.shape)
         dmin = dist[ai, vi, kbest]
         vl = v_lane[ai, cl[vi, kbest]]
         gap = dmin - 0.5 * (length[None, :] + a_len[:, None])  # (A, n)
         fin = np.isfinite(gap)
         a_lead = np.where(fin, idm.interaction(v[None, :], np.where(fin, gap, 1e3), vl, self._idm), 0.0)
-        lead = np.argmin(np.where(fin, gap, np.inf), axis=0)
+        lead = np.where(fin, gap, np.inf).argmin(axis=0)
         rows = np.arange(n)
         lead_gap = gap[lead, rows]
         lead_v = vl[lead, rows]
@@ -512,7 +512,7 @@ class TrafficController:
         line = np.where(self.plan >= 0, lt.stop_s[p], np.nan)
         d_line = self.plan_start + line - s_i[:, None] - 0.5 * length[:, None]  # front to line
         d_line = np.where(np.isfinite(d_line) & (d_line > -0.3), d_line, np.inf)
-        k = np.argmin(d_line, axis=1)
+        k = d_line.argmin(axis=1)
         rows = np.arange(self.n)
         dl = d_line[rows, k]
         lane = p[rows, k]
@@ -611,7 +611,7 @@ class TrafficController:
                 & ~lt.is_connector[lane0] & (s_i > 15.0) & (lt.length[lane0] - s_i > 50.0) & (v > 1.0)
                 & np.isnan(self.v0_override) & np.isnan(self.accel_override)
                 & ((lt.left[lane0] >= 0) | (lt.right[lane0] >= 0)))
-        e = np.flatnonzero(elig)
+        e = elig.nonzero()[0]
         if len(e) == 0:
             return
         A = len(a_len)
@@ -635,7 +635,7 @@ class TrafficController:
             oc = occ[:, lanes].copy()
             oc[me, r] = False
             behind = np.where(oc & (s_c < s_me[None, :]), s_c, -np.inf)
-            f = np.argmax(behind, axis=0)
+            f = behind.argmax(axis=0)
             return f, behind[f, r], np.where(oc & (s_c >= s_me[None, :]), s_c, np.inf)
 
         of, s_of, _ = follower(lane0[e], se)
@@ -658,7 +658,7 @@ class TrafficController:
             ok &= np.isfinite(s_me)
             s_me = np.where(ok, s_me, 0.0)
             nf, s_nf, ahead = follower(c, s_me)
-            nl = np.argmin(ahead, axis=0)
+            nl = ahead.argmin(axis=0)
             s_nl = ahead[nl, r]
             has_nl, has_nf = np.isfinite(s_nl), np.isfinite(s_nf)
             gap_nl = np.where(has_nl, s_nl - s_me - 0.5 * (length + a_len[nl]), np.inf)
@@ -675,12 +675,12 @@ class TrafficController:
             want, inc = mobil_decide(a_now, a_me_after, a_nf_now, a_nf_after, a_of_now, a_of_after, mp,
                                      np.full(len(e), toward_right))
             want &= ok & (gap_nl > 2.0) & (gap_nf > 2.0)
-            for k in np.flatnonzero(want):
+            for k in want.nonzero()[0]:
                 want[k] = self._feasible(int(e[k]), int(cand[k]))
             better = want & (inc > best_inc)
             best_inc = np.where(better, inc, best_inc)
             best_lane = np.where(better, cand, best_lane)
-        for k in np.flatnonzero(best_lane >= 0):
+        for k in (best_lane >= 0).nonzero()[0]:
             i = int(e[k])
             self._change_lane(i, int(best_lane[k]), float(prj.d[me[k], best_lane[k]]))
 
@@ -751,7 +751,7 @@ class TrafficController:
         if not len(self._entries):
             return
         self.respawn_timer = np.maximum(self.respawn_timer - CONTROL_TIMESTEP, 0.0)
-        for i in np.flatnonzero(~self.active & (self.respawn_timer <= 0)):
+        for i in (~self.active & (self.respawn_timer <= 0)).nonzero()[0]:
             lane = int(self._entries[int(self._rng.integers(len(self._entries)))])
             s = prj.s[:, lane]
             busy = np.isfinite(s) & (s < 35.0) & (s > -10.0) & (np.abs(prj.d[:, lane]) < 3.0) & a_active
@@ -768,7 +768,7 @@ class TrafficController:
         the stop line or yield point it is stopping at (``nan`` for parked vehicles)."""
         times = np.asarray(times, dtype=float)
         out = np.full((self.n, len(times), 2), np.nan)
-        act = np.flatnonzero(self.active)
+        act = self.active.nonzero()[0]
         if len(act) == 0:
             return out
         off = self._fleet_offset(world)

@@ -745,15 +745,16 @@ class Pedestrian(composer.Entity):
             # an expired block of an unchanged motion: the next one is longer; after a change, short
             n = BLOCK_STEPS if blk is None or k < 0 else min(2 * blk["n"], MAX_BLOCK_STEPS)
             self._sync_root()
-            blk = self._compute_block(h, time, h.timestep, n)
+            blk = self._compute_block(h, time, h.timestep, n, lazy=self._dormant)
             k = 0
         if self._dormant:
             self._block_k = k
             if time >= self._dormant_refresh_at:  # teleport to the scripted sample, at rest
                 self._dormant_refresh_at = time + self._dormant_refresh_s
                 d = h.data_ptr
-                d.qpos[h.root_qpos] = h.qpos_spring[h.root_qpos] = blk["root_cmd"][k]
-                d.qpos[h.limb_qpos] = h.ctrl[h.act_index] = blk["ctrl"][k]
+                root_cmd, ctrl = self._block_sample(h, blk, k)
+                d.qpos[h.root_qpos] = h.qpos_spring[h.root_qpos] = root_cmd
+                d.qpos[h.limb_qpos] = h.ctrl[h.act_index] = ctrl
                 d.qvel[h.root_dof] = 0.0
                 d.qvel[h.limb_dof] = 0.0
             return
@@ -785,11 +786,31 @@ class Pedestrian(composer.Entity):
             speed=mix(old.speed, pose.speed),
         )
 
-    def _compute_block(self, h: _Handles, time: float, dt: float, n: int = BLOCK_STEPS) -> dict[str, Any]:
+    def _blended_speed(self, t: np.ndarray) -> np.ndarray:
+        """``_blended_pose(t).speed`` alone (the same operations), for a dormant pedestrian's root."""
+        def speed(motion: Motion) -> np.ndarray:
+            v = np.zeros(t.shape)
+            if motion.is_locomotion:
+                v += motion.params.speed
+            return v
+
+        v = speed(self._motion)
+        if self._prev is None or self._blend <= 0 or t[0] >= self._blend_start + self._blend:
+            return v
+        w = np.clip((t - self._blend_start) / self._blend, 0.0, 1.0)
+        w = w * w * (3 - 2 * w)
+        return (1 - w) * speed(self._prev[0]) + w * v
+
+    def _compute_block(self, h: _Handles, time: float, dt: float, n: int = BLOCK_STEPS,
+                       lazy: bool = False) -> dict[str, Any]:
+        """The next ``n`` steps of the script. ``lazy`` (a dormant pedestrian, which reads the pose only
+        once a refresh): the root's path now, the servo and root-spring targets per sample on demand
+        (:meth:`_block_sample`), with the same operations, so both give the same numbers."""
         # one step before and after the block, for central-difference velocities (feed-forward)
         steps = np.arange(-1, n + 1)
         t = time + dt * steps
-        pose = self._blended_pose(t)
+        pose = None if lazy else self._blended_pose(t)
+        speed = self._blended_speed(t) if lazy else pose.speed
         # heading: rate-limited turn towards the target
         err = self._heading_target - self._heading
         reach = TURN_RATE * dt * np.clip(steps, 0, None)
@@ -797,33 +818,55 @@ class Pedestrian(composer.Entity):
         # root: integrate the motion's speed along the heading (from where the last step left it)
         lag = max(time - self._root_time, 0.0)
         direction = np.array([math.cos(self._heading), math.sin(self._heading)])
-        start = self._root_xy + lag * pose.speed[1] * direction
-        step = pose.speed[:, None] * dt * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        start = self._root_xy + lag * speed[1] * direction
+        step = speed[:, None] * dt * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
         root = start + np.concatenate([np.zeros((1, 2)), np.cumsum(step[1:-1], axis=0)])
         root = np.concatenate([root[:1] - step[:1], root])
+        blk = {"t0": time, "dt": dt, "n": n, "root_xy": root[1:-1], "heading": heading[1:-1]}
+        if lazy:
+            blk["path"], blk["samples"] = (t, root, heading), {}
+        else:
+            k = np.arange(n)
+            blk["root_cmd"], blk["ctrl"] = self._targets(h, dt, pose, root, heading, k, k + 1, k + 2)
+        self._block = blk
+        self._block_k = -1
+        return blk
+
+    def _block_sample(self, h: _Handles, blk: dict[str, Any], k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(root-spring target, servo targets) of step ``k`` of a block. A lazy block evaluates the motion
+        at the step a dormant refresh asks for and, in the same call, at the steps the next refreshes
+        will ask for (every ``refresh_s``, each a step later at most than the one before): the motion's
+        fixed cost per call is most of the cost of a few samples."""
+        if "ctrl" in blk:
+            return blk["root_cmd"][k], blk["ctrl"][k]
+        cache = blk["samples"]
+        if k not in cache:
+            n, every = blk["n"], max(1, round(self._dormant_refresh_s / blk["dt"]))
+            ks = np.array(sorted({j for m, c in enumerate(range(k, n, every)) for j in range(c, min(c + m + 1, n))}))
+            t, root, heading = blk["path"]
+            rows = np.unique(np.concatenate([ks, ks + 1, ks + 2]))  # rows of the (-1 .. n) samples
+            im, i0, ip = (np.searchsorted(rows, ks + j) for j in range(3))
+            root_cmd, ctrl = self._targets(h, blk["dt"], self._blended_pose(t[rows]), root[rows], heading[rows],
+                                           im, i0, ip)
+            cache.update((int(j), (root_cmd[i], ctrl[i])) for i, j in enumerate(ks))
+        return cache[k]
+
+    def _targets(self, h: _Handles, dt: float, pose: MotionPose, root: np.ndarray, heading: np.ndarray,
+                 before: np.ndarray, at: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Root-spring and servo targets at sample rows ``at`` (feed-forward: a lead on the central-difference
+        velocity between rows ``before`` and ``after``)."""
         pos, _ = self._root_world(root, heading, pose)
         yaw = heading + pose.pelvis_rpy[:, 2]
         roll, pitch = pose.pelvis_rpy[:, 0], pose.pelvis_rpy[:, 1]
 
         def lead(x: np.ndarray, gain: float) -> np.ndarray:
-            return x[1:-1] + gain * (x[2:] - x[:-2]) / (2.0 * dt)
+            return x[at] + gain * (x[after] - x[before]) / (2.0 * dt)
 
         pos_cmd = lead(pos, ROOT_LEAD)
         quat_cmd = _quat_from_rpy_yaw(lead(yaw, ROOT_LEAD), lead(roll, ROOT_LEAD), lead(pitch, ROOT_LEAD))
         ctrl = lead(pose.joints, SERVO_LEAD)
         np.clip(ctrl, _CTRL_LO, _CTRL_HI, out=ctrl)
-        blk = {
-            "t0": time,
-            "dt": dt,
-            "n": n,
-            "ctrl": ctrl,
-            "root_cmd": self._root_qpos(h, pos_cmd, quat_cmd),
-            "root_xy": root[1:-1],
-            "heading": heading[1:-1],
-        }
-        self._block = blk
-        self._block_k = -1
-        return blk
+        return self._root_qpos(h, pos_cmd, quat_cmd), ctrl
 
     @staticmethod
     def _root_world(root_xy: np.ndarray, heading: np.ndarray, pose: MotionPose):
@@ -929,7 +972,7 @@ class Pedestrian(composer.Entity):
         g1 = d.contact.geom1[:n]
         g2 = d.contact.geom2[:n]
         mine, other_mask = h.mine, theirs[0]
-        return bool(np.any((mine[g1] & other_mask[g2]) | (mine[g2] & other_mask[g1])))
+        return bool(((mine[g1] & other_mask[g2]) | (mine[g2] & other_mask[g1])).any())
 
     # ------------------------------------------------------------------------------- kinematics only
     def qpos_indices(self, physics) -> np.ndarray:

@@ -116,6 +116,10 @@ class Path:
         self._is_arc = is_arc
         self._rows = [tuple(float(v) for v in row) + (bool(arc),) for row, arc in zip(self._proj, is_arc)]
         self._s0_list = self._s0.tolist()
+        self._len_list = self._len.tolist()
+        self._arc_list = is_arc.tolist()
+        self._all_segments = list(range(len(segments)))
+        self._arc_columns = [i for i, arc in enumerate(self._arc_list) if arc]
 
     # -- construction helpers -------------------------------------------------------------------
     @classmethod
@@ -190,8 +194,10 @@ class Path:
         """
         pts = np.asarray(xy, dtype=float)
         single = pts.ndim == 1
-        pts = np.atleast_2d(pts)
-        if pts.shape[-1] != 2 or not np.all(np.isfinite(pts)):
+        if pts.ndim < 2:
+            pts = pts.reshape(1, -1)
+        # array methods, not np.all / np.argmin: their Python wrappers cost more than the work here
+        if pts.ndim != 2 or pts.shape[-1] != 2 or not np.isfinite(pts).all():
             raise ValueError(f"project expects finite (n, 2) points, got {np.asarray(xy)!r}")
         px, py = pts[:, :1], pts[:, 1:2]  # (n, 1) against (m,) segments
         lo = hi = 0.0
@@ -207,21 +213,24 @@ class Path:
             return FrenetPoint(np.array([res.s]), np.array([res.d]), np.array([res.heading]),
                                np.array([res.segment]))
         if s_window is not None:
-            # Only the segments that overlap the window are projected on (a tracker's common case).
-            seg = np.flatnonzero((hi - self._s0 >= 0.0) & (lo - self._s0 <= self._len))
-            table, arc = self._proj[seg], self._is_arc[seg]
+            # Only the segments that overlap the window are projected on (a tracker's common case); the
+            # choice in plain floats, as _project_one makes it (a few segments: numpy's per-call cost
+            # would be most of the work)
+            s0l, lenl = self._s0_list, self._len_list
+            seg = [i for i in range(len(s0l)) if hi - s0l[i] >= 0.0 and lo - s0l[i] <= lenl[i]]
+            table = self._proj[seg]
+            a = [j for j, i in enumerate(seg) if self._arc_list[i]]
         else:
-            seg = np.arange(len(self.segments))
-            table, arc = self._proj, self._is_arc
-        x0, y0, h0, L, k, s0, c, sn = (table[:, i] for i in range(8))
+            seg, table, a = self._all_segments, self._proj, self._arc_columns
+        x0, y0, h0, L, k, s0, c, sn = table.T[:8]
         dx, dy = px - x0, py - y0
         # Lines (every column; arc columns are overwritten below).
         s_loc = np.minimum(np.maximum(dx * c + dy * sn, 0.0), L)
-        a = np.flatnonzero(arc)
-        if len(a):
+        if a:
             # Arcs: centre on the left for k > 0, on the right for k < 0.
-            kk, cx, cy, phi0, ex, ey = (table[a, i] for i in range(8, 14))
-            xa, ya, La = x0[a], y0[a], L[a]
+            ta = table[a]
+            kk, cx, cy, phi0, ex, ey = ta.T[8:14]
+            xa, ya, La = ta.T[0], ta.T[1], ta.T[3]
             phi = np.arctan2(py - cy, px - cx)
             dphi = np.where(kk > 0, np.mod(phi - phi0, TWO_PI), -np.mod(phi0 - phi, TWO_PI))
             s_arc = dphi / kk
@@ -232,18 +241,21 @@ class Path:
             s_loc = np.minimum(np.maximum(s_loc, np.minimum(np.maximum(lo - s0, 0.0), L)),
                                np.minimum(np.maximum(hi - s0, 0.0), L))
         fx, fy, fh = x0 + s_loc * c, y0 + s_loc * sn, h0 + 0.0 * s_loc
-        if len(a):
-            ka, sa = k[a], s_loc[:, a]
-            fh[:, a] = h0[a] + ka * sa
-            fx[:, a] = x0[a] + (np.sin(fh[:, a]) - sn[a]) / ka
-            fy[:, a] = y0[a] - (np.cos(fh[:, a]) - c[a]) / ka
-        j = np.argmin((px - fx) ** 2 + (py - fy) ** 2, axis=1)
+        if a:
+            ka, sa = ta.T[4], s_loc[:, a]
+            fha = ta.T[2] + ka * sa
+            fh[:, a] = fha
+            fx[:, a] = xa + (np.sin(fha) - ta.T[7]) / ka
+            fy[:, a] = ya - (np.cos(fha) - ta.T[6]) / ka
+        j = ((px - fx) ** 2 + (py - fy) ** 2).argmin(axis=1)
         rows = np.arange(pts.shape[0])
         s_out = s0[j] + s_loc[rows, j]
         hx, hy, hh = fx[rows, j], fy[rows, j], fh[rows, j]
         ox, oy = pts[:, 0] - hx, pts[:, 1] - hy
         d_out = -ox * np.sin(hh) + oy * np.cos(hh)
-        res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=seg[j])
+        w = np.mod(hh + np.pi, TWO_PI) - np.pi  # wrap_angle's array arithmetic, without its checks
+        w = np.where(w <= -np.pi, w + TWO_PI, w)
+        res = FrenetPoint(s=s_out, d=d_out, heading=w, segment=np.array(seg)[j])
         return res.squeeze() if single else res
 
     def _project_one(self, x: float, y: float, windowed: bool, lo: float, hi: float) -> "FrenetPoint":

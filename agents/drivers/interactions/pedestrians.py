@@ -1,6 +1,6 @@
 """The expert's knowledge of the pedestrian scenarios: pickups at the bus stop, yielding at the crosswalk.
 
-Both read the scenario's privileged ground truth (``task.ground_truth(world)[scenario.name]``): who
+Both read the scenario's privileged ground truth (``scenario.ground_truth(task, world)``, that scenario's part of ``task.ground_truth(world)``): who
 intends to board and who intends to cross, which the scripts know before any gesture is seen.
 
 * :class:`CrosswalkYield` (scenario ``crosswalk``): when a pedestrian asks for right of way (a yield
@@ -95,7 +95,7 @@ class CrosswalkYield:
         return out
 
     def limits(self, sit: Situation, cfg: ExpertConfig) -> Sequence[Limit]:
-        gt = self.task.ground_truth(sit.world)[self.scenario.name]
+        gt = self.scenario.ground_truth(self.task, sit.world)
         to_edge = gt["s_near"] - sit.front
         if to_edge < -0.5 or to_edge > 150.0:
             return []
@@ -127,7 +127,7 @@ class BusStopPickup:
         w = sit.world
         if self._cache is not None and self._cache[0] is w:
             return self._cache[1]
-        gt = self.task.ground_truth(w)[self.scenario.name]
+        gt = self.scenario.ground_truth(self.task, w)
         s0, s1 = gt["bay_s"]
         if cfg.pickup_on_request:  # a hail once seen stands until the hailer boards or is left behind
             self._requested.update(p["name"] for p in gt["people"] if p["requesting"])
@@ -170,7 +170,7 @@ class BusStopPickup:
         going out) and settles once the plan gets there; the bus swings in and out over the steep part
         of the ramp only and clears the kerb before and after the bay."""
         h = self.halt(sit, cfg)
-        gt = self.task.ground_truth(sit.world)[self.scenario.name]
+        gt = self.scenario.ground_truth(self.task, sit.world)
         bay = float(gt["bay_offset"])
         here = float(sit.d_plan(sit.s))  # a new ramp starts from the plan at the rear axle
         if self._phase == "idle":
@@ -205,7 +205,7 @@ class BusStopPickup:
         if self._locked is None or self._phase not in ("entering", "in_bay") or abs(sit.v) > 0.3 \
                 or h[0] - sit.front > 1.0:
             return h
-        gt = self.task.ground_truth(sit.world)[self.scenario.name]
+        gt = self.scenario.ground_truth(self.task, sit.world)
         step = min(REALIGN_STEP_M, gt["bay_s"][1] - REALIGN_END_ROOM_M - h[0])
         if abs(sit.d - float(gt["bay_offset"])) <= REALIGN_D_M:
             return h  # in the bay
