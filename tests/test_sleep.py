@@ -130,6 +130,46 @@ def test_far_pedestrians_are_dormant_and_follow_their_script():
     assert not any(p.dormant for p in env2.task.pedestrians)
 
 
+def test_a_dormant_pedestrians_lazy_motion_gives_the_full_blocks_numbers(monkeypatch):
+    """A dormant pedestrian evaluates its motion only where a refresh reads it; every sample it reads must
+    be the one the full block (what an awake pedestrian plays) has at that step, to the bit."""
+    from tasks.scenarios.crowd import crowd_environment
+    from unicve_sim.entities.pedestrian import Pedestrian
+
+    compute, sample = Pedestrian._compute_block, Pedestrian._block_sample
+    full: dict[int, tuple] = {}
+    checked = []
+
+    def compute_both(self, h, time, dt, n=200, lazy=False):
+        ref = compute(self, h, time, dt, n, lazy=False) if lazy else None
+        blk = compute(self, h, time, dt, n, lazy=lazy)
+        if lazy:
+            full[id(blk)] = (blk, ref)
+        return blk
+
+    def sample_checked(self, h, blk, k):
+        root_cmd, ctrl = sample(self, h, blk, k)
+        if id(blk) in full:
+            ref = full[id(blk)][1]
+            assert np.array_equal(root_cmd, ref["root_cmd"][k]) and np.array_equal(ctrl, ref["ctrl"][k])
+            assert np.array_equal(blk["root_xy"], ref["root_xy"]) and np.array_equal(blk["heading"], ref["heading"])
+            checked.append(k)
+        return root_cmd, ctrl
+
+    monkeypatch.setattr(Pedestrian, "_compute_block", compute_both)
+    monkeypatch.setattr(Pedestrian, "_block_sample", sample_checked)
+    from agents.drivers import make_driver
+
+    env = crowd_environment(0, 2, seed=1, pedestrian_physics_radius_m=5.0)
+    drv = make_driver("expert")
+    ts = env.reset()
+    drv.reset(env)
+    for _ in range(80):
+        ts = env.step(drv.act(ts))
+    assert all(p.dormant for p in env.task.pedestrians)
+    assert len(checked) >= 10, checked  # two pedestrians, a refresh a second, 8 s
+
+
 def test_bad_pedestrian_radius_names_the_value():
     from tasks.scenarios.base import ScenarioTaskConfig
 
