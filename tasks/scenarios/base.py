@@ -60,8 +60,15 @@ class Scenario:
             return self._sd_cache[1]
         if self._idx is None:
             self._idx = [world.actor_names.index(p.name) for p in self.peds]
-        out = self.geo.sd(world.actor_pose[self._idx, :2])
-        self._sd_cache = (world, out)
+        xy = world.actor_pose[self._idx, :2]
+        last = self._sd_cache
+        if last is not None and np.array_equal(xy, last[2]):
+            out = last[1]  # nobody moved (dormant pedestrians sleep between refreshes): the same answer
+        else:
+            out = self.geo.sd(xy)
+            for a in out:  # shared across steps now: nobody may write into them
+                a.setflags(write=False)
+        self._sd_cache = (world, out, xy)
         return out
 
     # -- declared at construction -------------------------------------------------------------------
