@@ -259,6 +259,7 @@ class Pedestrian(composer.Entity):
         self._root_time = 0.0
         self._block: dict[str, Any] | None = None
         self._block_k = -1
+        self._last_update = (None, 1)  # (time of the last update, steps between updates): the hooks' stride
         self._released = False
         self._dormant = False
         self._dormant_refresh_at = 0.0
@@ -734,6 +735,9 @@ class Pedestrian(composer.Entity):
         if self._released:
             return
         h = self._handles(physics)
+        last = self._last_update[0]
+        stride = max(1, round((time - last) / h.timestep)) if last is not None and time > last else 1
+        self._last_update = (time, stride)
         blk = self._block
         k = -1
         if blk is not None:
@@ -835,14 +839,16 @@ class Pedestrian(composer.Entity):
     def _block_sample(self, h: _Handles, blk: dict[str, Any], k: int) -> tuple[np.ndarray, np.ndarray]:
         """(root-spring target, servo targets) of step ``k`` of a block. A lazy block evaluates the motion
         at the step a dormant refresh asks for and, in the same call, at the steps the next refreshes
-        will ask for (every ``refresh_s``, each a step later at most than the one before): the motion's
-        fixed cost per call is most of the cost of a few samples."""
+        may ask for (every ``refresh_s``, each at most one hook stride later than the one before: the
+        hooks run once per physics chunk): the motion's fixed cost per call is most of the cost of a few
+        samples."""
         if "ctrl" in blk:
             return blk["root_cmd"][k], blk["ctrl"][k]
         cache = blk["samples"]
         if k not in cache:
-            n, every = blk["n"], max(1, round(self._dormant_refresh_s / blk["dt"]))
-            ks = np.array(sorted({j for m, c in enumerate(range(k, n, every)) for j in range(c, min(c + m + 1, n))}))
+            n, every, stride = blk["n"], max(1, round(self._dormant_refresh_s / blk["dt"])), self._last_update[1]
+            ks = np.array(sorted({j for m, c in enumerate(range(k, n, every))
+                                  for j in range(c, min(c + m * stride + 1, n), stride)}))
             t, root, heading = blk["path"]
             rows = np.unique(np.concatenate([ks, ks + 1, ks + 2]))  # rows of the (-1 .. n) samples
             im, i0, ip = (np.searchsorted(rows, ks + j) for j in range(3))
