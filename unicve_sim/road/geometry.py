@@ -222,7 +222,7 @@ class Path:
             a = [j for j, i in enumerate(seg) if self._arc_list[i]]
         else:
             seg, table, a = self._all_segments, self._proj, self._arc_columns
-        x0, y0, h0, L, k, s0, c, sn = table.T[:8]
+        x0, y0, h0, L, _, s0, c, sn = table.T[:8]
         dx, dy = px - x0, py - y0
         # Lines (every column; arc columns are overwritten below).
         s_loc = np.minimum(np.maximum(dx * c + dy * sn, 0.0), L)
