@@ -105,35 +105,36 @@ def test_parked_fleet_sleeps_in_a_task_and_same_seed_same_run():
     assert runs[0][1] < 1.0, "the parked cars of the fleet pool should sleep"
 
 
-def test_far_pedestrians_are_dormant_and_follow_their_script():
+def _crowd_driven(steps: int, radius_m: float):
+    """The two-pedestrian crowd task (seed 1) after ``steps`` expert steps, pedestrians simulated within
+    ``radius_m`` of the bus."""
+    from agents.drivers import make_driver
     from tasks.scenarios.crowd import crowd_environment
 
-    env = crowd_environment(0, 2, seed=1, pedestrian_physics_radius_m=5.0)
-    from agents.drivers import make_driver
-
+    env = crowd_environment(0, 2, seed=1, pedestrian_physics_radius_m=radius_m)
     drv = make_driver("expert")
     ts = env.reset()
     drv.reset(env)
-    for _ in range(60):
+    for _ in range(steps):
         ts = env.step(drv.act(ts))
+    return env
+
+
+def test_far_pedestrians_are_dormant_and_follow_their_script():
+    env = _crowd_driven(60, 5.0)
     peds = env.task.pedestrians
     assert all(p.dormant for p in peds)
     for p in peds:  # placed at the scripted pose at least once a second: within a second's walk
         err = np.hypot(*(p.pelvis_pose(env.physics)[:2] - p.position()))
         assert err < 2.0, err
     # simulated again: far-away limit off
-    env2 = crowd_environment(0, 2, seed=1, pedestrian_physics_radius_m=float("inf"))
-    ts = env2.reset()
-    drv.reset(env2)
-    for _ in range(10):
-        ts = env2.step(drv.act(ts))
+    env2 = _crowd_driven(10, float("inf"))
     assert not any(p.dormant for p in env2.task.pedestrians)
 
 
 def test_a_dormant_pedestrians_lazy_motion_gives_the_full_blocks_numbers(monkeypatch):
     """A dormant pedestrian evaluates its motion only where a refresh reads it; every sample it reads must
     be the one the full block (what an awake pedestrian plays) has at that step, to the bit."""
-    from tasks.scenarios.crowd import crowd_environment
     from unicve_sim.entities.pedestrian import Pedestrian
 
     compute, sample = Pedestrian._compute_block, Pedestrian._block_sample
@@ -158,14 +159,7 @@ def test_a_dormant_pedestrians_lazy_motion_gives_the_full_blocks_numbers(monkeyp
 
     monkeypatch.setattr(Pedestrian, "_compute_block", compute_both)
     monkeypatch.setattr(Pedestrian, "_block_sample", sample_checked)
-    from agents.drivers import make_driver
-
-    env = crowd_environment(0, 2, seed=1, pedestrian_physics_radius_m=5.0)
-    drv = make_driver("expert")
-    ts = env.reset()
-    drv.reset(env)
-    for _ in range(80):
-        ts = env.step(drv.act(ts))
+    env = _crowd_driven(80, 5.0)
     assert all(p.dormant for p in env.task.pedestrians)
     assert len(checked) >= 10, checked  # two pedestrians, a refresh a second, 8 s
 
