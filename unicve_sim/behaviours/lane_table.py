@@ -30,12 +30,19 @@ CONFLICT_DISTANCE_M = 2.4
 
 def _point_on(x0, y0, h0, k, s):
     """Pose at arc length ``s`` on segments of curvature ``k`` (broadcasts); lines where k = 0."""
-    h = h0 + k * s
     small = np.abs(k) < 1e-12
-    ks = np.where(small, 1.0, k)
-    x = np.where(small, x0 + s * np.cos(h0), x0 + (np.sin(h) - np.sin(h0)) / ks)
-    y = np.where(small, y0 + s * np.sin(h0), y0 - (np.cos(h) - np.cos(h0)) / ks)
-    return x, y, h
+    return _point_on_with(x0, y0, h0, k, s, np.cos(h0), np.sin(h0), small, np.where(small, 1.0, k))[:3]
+
+
+def _point_on_with(x0, y0, h0, k, s, c0, s0, line, k_safe):
+    """``_point_on`` with each segment's cos/sin of ``h0``, its line mask and its curvature with lines
+    set to 1 given (looked up from the table instead of recomputed: the same values); also returns the
+    cos and sin of the heading at ``s``."""
+    h = h0 + k * s
+    ch, sh = np.cos(h), np.sin(h)
+    x = np.where(line, x0 + s * c0, x0 + (sh - s0) / k_safe)
+    y = np.where(line, y0 + s * s0, y0 - (ch - c0) / k_safe)
+    return x, y, h, ch, sh
 
 
 @dataclass(frozen=True)
@@ -208,12 +215,7 @@ class LaneTable:
             nearer_start = np.hypot(px[a] - x0[a], py[a] - y0[a]) < np.hypot(px[a] - ex, py[a] - ey)
             s_arc = np.where(s_arc > L[a], np.where(nearer_start, 0.0, L[a]), s_arc)
             s_loc[a] = np.where(is_arc, s_arc, s_loc[a])
-        # _point_on with the segments' cos/sin of h0 and line masks looked up instead of recomputed
-        fh = h0 + k * s_loc
-        small = self._line_seg[li]
-        ks = self._k_safe[li]
-        fx = np.where(small, x0 + s_loc * c, x0 + (np.sin(fh) - sn) / ks)
-        fy = np.where(small, y0 + s_loc * sn, y0 - (np.cos(fh) - c) / ks)
+        fx, fy, fh, _, _ = _point_on_with(x0, y0, h0, k, s_loc, c, sn, self._line_seg[li], self._k_safe[li])
         dist2 = (px - fx) ** 2 + (py - fy) ** 2
         dist2 = np.where(self.valid[li], dist2, np.inf)
         j = dist2.argmin(axis=1)
@@ -246,13 +248,9 @@ class LaneTable:
         tab = self._seg_table[lane, seg]  # (..., 7): x0, y0, h0, k, s0, cos h0, sin h0
         x0, y0, h0, k = tab[..., 0], tab[..., 1], tab[..., 2], tab[..., 3]
         ds = sc - tab[..., 4]
-        # _point_on with the segment's cos/sin of h0 looked up instead of recomputed (same values)
-        h = h0 + k * ds
         small = np.abs(k) < 1e-12
-        ks = np.where(small, 1.0, k)
-        ch, sh = np.cos(h), np.sin(h)
-        x = np.where(small, x0 + ds * tab[..., 5], x0 + (sh - tab[..., 6]) / ks)
-        y = np.where(small, y0 + ds * tab[..., 6], y0 - (ch - tab[..., 5]) / ks)
+        x, y, h, ch, sh = _point_on_with(x0, y0, h0, k, ds, tab[..., 5], tab[..., 6], small,
+                                         np.where(small, 1.0, k))
         extra = s - sc  # beyond either end: along the end tangent
         out = np.empty(s.shape + (3,))
         out[..., 0] = x + extra * ch

@@ -769,14 +769,20 @@ class Pedestrian(composer.Entity):
             self.release(physics)
 
     # ------------------------------------------------------------------------------------ internals
+    def _blend_weight(self, t: np.ndarray) -> np.ndarray | None:
+        """Weight of the current motion against the previous one at times ``t`` (None: no cross-fade)."""
+        if self._prev is None or self._blend <= 0 or t[0] >= self._blend_start + self._blend:
+            return None
+        w = np.clip((t - self._blend_start) / self._blend, 0.0, 1.0)
+        return w * w * (3 - 2 * w)
+
     def _blended_pose(self, t: np.ndarray) -> MotionPose:
         pose = self._motion.pose(t - self._motion_start, self._body)
-        if self._prev is None or self._blend <= 0 or t[0] >= self._blend_start + self._blend:
+        w = self._blend_weight(t)
+        if w is None:
             return pose
         prev_motion, prev_start = self._prev
         old = prev_motion.pose(t - prev_start, self._body)
-        w = np.clip((t - self._blend_start) / self._blend, 0.0, 1.0)
-        w = w * w * (3 - 2 * w)
 
         def mix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             ww = w.reshape(w.shape + (1,) * (a.ndim - 1))
@@ -799,11 +805,8 @@ class Pedestrian(composer.Entity):
             return v
 
         v = speed(self._motion)
-        if self._prev is None or self._blend <= 0 or t[0] >= self._blend_start + self._blend:
-            return v
-        w = np.clip((t - self._blend_start) / self._blend, 0.0, 1.0)
-        w = w * w * (3 - 2 * w)
-        return (1 - w) * speed(self._prev[0]) + w * v
+        w = self._blend_weight(t)
+        return v if w is None else (1 - w) * speed(self._prev[0]) + w * v
 
     def _compute_block(self, h: _Handles, time: float, dt: float, n: int = BLOCK_STEPS,
                        lazy: bool = False) -> dict[str, Any]:

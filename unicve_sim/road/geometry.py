@@ -22,9 +22,10 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     if isinstance(a, (float, int)):  # scalars: the same arithmetic without numpy's per-call overhead
         w = (float(a) + math.pi) % TWO_PI - math.pi
         return w + TWO_PI if w <= -math.pi else w
-    w = np.mod(np.asarray(a) + np.pi, TWO_PI) - np.pi
+    a = a if isinstance(a, np.ndarray) else np.asarray(a)
+    w = np.mod(a + np.pi, TWO_PI) - np.pi
     w = np.where(w <= -np.pi, w + TWO_PI, w)
-    return float(w) if np.ndim(w) == 0 else w
+    return float(w) if w.ndim == 0 else w
 
 
 class GeometryError(ValueError):
@@ -116,10 +117,8 @@ class Path:
         self._is_arc = is_arc
         self._rows = [tuple(float(v) for v in row) + (bool(arc),) for row, arc in zip(self._proj, is_arc)]
         self._s0_list = self._s0.tolist()
-        self._len_list = self._len.tolist()
-        self._arc_list = is_arc.tolist()
         self._all_segments = list(range(len(segments)))
-        self._arc_columns = [i for i, arc in enumerate(self._arc_list) if arc]
+        self._arc_columns = [i for i, row in enumerate(self._rows) if row[-1]]
 
     # -- construction helpers -------------------------------------------------------------------
     @classmethod
@@ -213,13 +212,10 @@ class Path:
             return FrenetPoint(np.array([res.s]), np.array([res.d]), np.array([res.heading]),
                                np.array([res.segment]))
         if s_window is not None:
-            # Only the segments that overlap the window are projected on (a tracker's common case); the
-            # choice in plain floats, as _project_one makes it (a few segments: numpy's per-call cost
-            # would be most of the work)
-            s0l, lenl = self._s0_list, self._len_list
-            seg = [i for i in range(len(s0l)) if hi - s0l[i] >= 0.0 and lo - s0l[i] <= lenl[i]]
+            # Only the segments that overlap the window are projected on (a tracker's common case)
+            seg = self._window_segments(lo, hi)
             table = self._proj[seg]
-            a = [j for j, i in enumerate(seg) if self._arc_list[i]]
+            a = [j for j, i in enumerate(seg) if self._rows[i][-1]]
         else:
             seg, table, a = self._all_segments, self._proj, self._arc_columns
         x0, y0, h0, L, _, s0, c, sn = table.T[:8]
@@ -253,20 +249,22 @@ class Path:
         hx, hy, hh = fx[rows, j], fy[rows, j], fh[rows, j]
         ox, oy = pts[:, 0] - hx, pts[:, 1] - hy
         d_out = -ox * np.sin(hh) + oy * np.cos(hh)
-        w = np.mod(hh + np.pi, TWO_PI) - np.pi  # wrap_angle's array arithmetic, without its checks
-        w = np.where(w <= -np.pi, w + TWO_PI, w)
-        res = FrenetPoint(s=s_out, d=d_out, heading=w, segment=np.array(seg)[j])
+        res = FrenetPoint(s=s_out, d=d_out, heading=wrap_angle(hh), segment=np.array(seg)[j])
         return res.squeeze() if single else res
+
+    def _window_segments(self, lo: float, hi: float) -> list[int]:
+        """Indices of the segments that overlap route ``s`` in ``[lo, hi]``: a contiguous run found by
+        bisection, each checked in plain floats (a few segments: numpy's per-call cost would be most of
+        the work)."""
+        rows = self._rows
+        i0 = max(bisect.bisect_right(self._s0_list, lo) - 2, 0)
+        i1 = min(bisect.bisect_right(self._s0_list, hi) + 1, len(rows))
+        return [i for i in range(i0, i1) if hi - rows[i][5] >= 0.0 and lo - rows[i][5] <= rows[i][3]]
 
     def _project_one(self, x: float, y: float, windowed: bool, lo: float, hi: float) -> "FrenetPoint":
         """``project`` of one point, segment by segment (same formulas and ties as the array version)."""
         rows = self._rows
-        if windowed:  # the window's segments: a contiguous run found by bisection, checked as in project
-            i0 = max(bisect.bisect_right(self._s0_list, lo) - 2, 0)
-            i1 = min(bisect.bisect_right(self._s0_list, hi) + 1, len(rows))
-            seg = [i for i in range(i0, i1) if hi - rows[i][5] >= 0.0 and lo - rows[i][5] <= rows[i][3]]
-        else:
-            seg = range(len(rows))
+        seg = self._window_segments(lo, hi) if windowed else range(len(rows))
         best_d2 = math.inf
         best = (0, 0.0, 0.0, 0.0, 0.0)
         for i in seg:
