@@ -210,6 +210,32 @@ def test_traced_recogniser_matches_the_eager_model():
     assert len(fast._graphs) == 3 and fast.traced  # one graph per set of views seen
     fast(x * mask[:, None], mask)
     assert len(fast._graphs) == 3
+    # as many sequences seen in each view, split otherwise between the sequences: the same graph, right
+    mask = (torch.rand(2, 4, 40, 25) > 0.3).float()
+    for views in (((1, 0, 0, 1), (0, 1, 0, 1)), ((0, 1, 0, 1), (1, 0, 0, 1))):
+        m = mask * torch.tensor(views, dtype=torch.float32)[:, :, None, None]
+        with torch.inference_mode():
+            want = model(x * m[:, None], m)
+        torch.testing.assert_close(fast(x * m[:, None], m), want, atol=1e-5, rtol=1e-5)
+    assert len(fast._graphs) == 4
+
+
+def test_a_sequence_logits_do_not_depend_on_the_batch_it_is_in():
+    # the (sequence, view) pairs are packed by view across the batch; each sequence reads out its own
+    torch.manual_seed(2)
+    model = build_model(ModelConfig(name="hgnn_mstf", width=8)).eval()
+    for mod in model.modules():
+        if isinstance(mod, torch.nn.BatchNorm1d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+    x = torch.randn(5, 7, 4, 40, 25)
+    views = torch.tensor([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 0, 0], [1, 1, 1, 1], [0, 0, 1, 0]], dtype=torch.float32)
+    mask = (torch.rand(5, 4, 40, 25) > 0.3).float() * views[:, :, None, None]
+    x = x * mask[:, None]
+    with torch.inference_mode():
+        batch = model(x, mask)
+        alone = torch.cat([model(x[i:i + 1], mask[i:i + 1]) for i in range(5)])
+    torch.testing.assert_close(batch, alone, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(batch[2], model.fc.bias.detach())  # nothing seen: the empty read-out
 
 
 def test_unobserved_joints_do_not_leak_through_the_spatial_hypergraph():
@@ -367,8 +393,13 @@ def test_channel_first_temporal_conv_equals_explicit_laplacians():
     with torch.no_grad():
         terms = [x] + [torch.einsum("pts,bpsvc->bptvc", g(), x) for g in conv.graphs]
         want = torch.relu(conv.theta(torch.cat(terms, -1)) + conv.res(x))
-        got = conv(x.permute(4, 1, 2, 0, 3).contiguous())
-    torch.testing.assert_close(got.permute(3, 1, 2, 4, 0), want, atol=1e-5, rtol=1e-5)
+        # the layers' layout: (C, T, R, V) with R the (sequence, view) pairs grouped by view
+        packed = x.permute(4, 2, 1, 0, 3).reshape(4, 8, 3 * 2, 25).contiguous()
+        got = conv(packed, [(p, 2 * p, 2 * p + 2) for p in range(3)])
+    torch.testing.assert_close(got.reshape(6, 8, 3, 2, 25).permute(3, 2, 1, 4, 0), want, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # a pair's rows are its own: dropping view 1's pairs leaves the others as they were
+        part = conv(packed[:, :, [0, 1, 4, 5]].contiguous(), [(0, 0, 2), (2, 2, 4)])
+    torch.testing.assert_close(part, got[:, :, [0, 1, 4, 5]], atol=1e-5, rtol=1e-5)
 
 
 def test_view_grouped_batches_cover_every_row_once():

@@ -154,24 +154,27 @@ class SpatialHypergraph(nn.Module):
             raise ValueError(f"features {tuple(x.shape)} do not have {self.num_vertices} vertices")
         if mask is None:
             return vertex_product(x, _cached_laplacian(self, self.incidence).T)
-        h, coef = self.masked_factors(mask)
-        m = mask.to(x.dtype)
-        return vertex_product(vertex_product(x * m, h) * coef, h.T) * m
+        d, coef = self.masked_factors(mask)
+        md = mask.to(x.dtype) * d
+        h = self.incidence
+        return vertex_product(vertex_product(x * md, h) * coef, h.T) * md
 
     def masked_factors(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(Dv^-1/2 H (V, E), w / de_m (..., E)): the per-frame Laplacian of a 0/1 ``mask`` (..., V) is
-        G = M Dv^-1/2 H diag(w / de_m) H^T Dv^-1/2 M with M = diag(mask).
+        """(d = Dv^-1/2 (V,), w / de_m (..., E)): the per-frame Laplacian of a 0/1 ``mask`` (..., V) is
+        G = M D H diag(w / de_m) H^T D M with M = diag(mask), D = diag(d) and H the fixed incidence.
 
         An observed vertex's weighted degree dv does not depend on the mask (its hyperedges keep their
-        weights), only the hyperedge sizes de_m = mask @ H do; an unobserved vertex is cut by M."""
+        weights), only the hyperedge sizes de_m = mask @ H do; an unobserved vertex is cut by M. Keeping D
+        apart from H leaves the matrix products with a constant: no gradient of a (V, E) factor has to be
+        reduced over every vertex of the batch."""
         if mask.shape[-1] != self.num_vertices:
             raise ValueError(f"mask has {mask.shape[-1]} joints, hypergraph has {self.num_vertices}")
         h = self.incidence
         w = self.weights()
         dv = h @ w  # (V,)
-        hs = h * torch.where(dv > 0, dv.clamp_min(1e-12).rsqrt(), torch.zeros_like(dv))[:, None]
+        d = torch.where(dv > 0, dv.clamp_min(1e-12).rsqrt(), torch.zeros_like(dv))
         de = mask.to(h.dtype) @ h  # (..., E) observed vertices of each hyperedge
-        return hs, torch.where(de > 0, w / de.clamp_min(1e-12), torch.zeros_like(de))
+        return d, torch.where(de > 0, w / de.clamp_min(1e-12), torch.zeros_like(de))
 
 
 def vertex_product(x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:

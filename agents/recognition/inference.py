@@ -3,7 +3,8 @@
 A single 40-frame window is a small tensor, so eager PyTorch spends most of its time dispatching a few
 hundred small operators. Tracing the model in eval mode and freezing the graph (weights folded in,
 operators fused) halves that. A trace records one path through the model: HGNN skips the views in
-which nobody was seen, so a graph is kept per (batch size, set of views seen) and traced on first use.
+which a sequence is not seen, so a graph is kept per (batch size, number of sequences seen in each view)
+and traced on first use.
 The outputs equal the eager model's up to float rounding (checked in the tests).
 """
 
@@ -28,8 +29,10 @@ class TracedRecogniser:
         self.traced = True
 
     def _key(self, x: torch.Tensor, mask: torch.Tensor) -> tuple:
-        seen = tuple(bool(s) for s in (mask.amax(dim=(0, 2, 3)) > 0))
-        return (tuple(x.shape), tuple(mask.shape), seen)
+        # HGNN packs the (sequence, view) pairs with an observed joint by view: the trace holds how many
+        # pairs each view has (which sequence they belong to is computed when the graph runs)
+        counts = tuple((mask.amax(dim=(2, 3)) > 0).sum(dim=0).tolist())
+        return (tuple(x.shape), tuple(mask.shape), counts)
 
     @torch.no_grad()
     def __call__(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -44,7 +44,10 @@ _BRANCHES = {"hgnn_mstf": ("spatial", "temporal", "spatiotemporal"), "hgnn_spa":
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """Architecture of one recogniser. ``width`` is the channel count of the first layers; the last
-    layer has twice as many. ``strides`` pool the time axis after each layer (40 -> 20 -> 10 -> 5 frames)."""
+    layer has twice as many. The graph models (HGNN, ST-GCN) average the embedded 10 Hz frames in pairs
+    (``input_stride``) and ``strides`` pool the time axis after each layer (40 -> 20 -> 10 -> 5 frames):
+    the first layer at 5 Hz costs half of one at 10 Hz, for the same validation accuracy of HGNN-MSTF
+    (docs/recognition/README.md). The MLP reads all frames."""
 
     name: str = "hgnn_mstf"
     in_channels: int = 7
@@ -53,7 +56,8 @@ class ModelConfig:
     num_joints: int = skeleton.NUM_JOINTS
     num_classes: int = 8
     width: int = 16
-    strides: tuple[int, ...] = (2, 2, 2)
+    strides: tuple[int, ...] = (2, 2, 1)
+    input_stride: int = 2  # the graph models average the embedded frames in windows of this many first
     temporal_windows: tuple[int, ...] = (3, 7)
     stgcn_kernel: int = 9
     mlp_hidden: int = 128
@@ -72,10 +76,13 @@ class ModelConfig:
             raise ValueError(f"num_joints must be {skeleton.NUM_JOINTS} (the skeleton graphs), got {self.num_joints!r}")
         if not self.strides or any(s not in (1, 2) for s in self.strides):
             raise ValueError(f"strides must be a non-empty sequence of 1 or 2, got {self.strides!r}")
+        if not (isinstance(self.input_stride, int) and self.input_stride > 0):
+            raise ValueError(f"input_stride must be a positive int, got {self.input_stride!r}")
         t = self.num_frames
-        for s in self.strides:
+        for s in (self.input_stride, *self.strides):
             if t % s:
-                raise ValueError(f"{self.num_frames} frames cannot be pooled by strides {self.strides!r}")
+                raise ValueError(f"{self.num_frames} frames cannot be pooled by input_stride {self.input_stride!r}"
+                                 f" then strides {self.strides!r}")
             t //= s
         if any(w <= 0 or w % 2 == 0 for w in self.temporal_windows) or not self.temporal_windows:
             raise ValueError(f"temporal_windows must be positive odd frame counts, got {self.temporal_windows!r}")
@@ -90,7 +97,7 @@ class ModelConfig:
     @property
     def frames_per_layer(self) -> tuple[int, ...]:
         """Frames each layer works on (before its pooling)."""
-        out, t = [], self.num_frames
+        out, t = [], self.num_frames // self.input_stride
         for s in self.strides:
             out.append(t)
             t //= s
@@ -102,6 +109,7 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         d = dict(d)
+        d.setdefault("input_stride", 1)  # written before the field existed: layers from the first frame on
         for k in ("strides", "temporal_windows"):
             if k in d:
                 d[k] = tuple(d[k])
@@ -109,11 +117,57 @@ class ModelConfig:
 
 
 # --------------------------------------------------------------------------------------------- front end
-# Two internal layouts. ST-GCN works channel-last, (B, P, T, V, C). The hypergraph models work
-# channel-first, (C, P, T, B, V): then a channel map is one matrix product (O, C) @ (C, P*T*B*V), a
-# hypergraph Laplacian on the joints is one product (C*P*T*B, V) @ (V, V), and a temporal Laplacian of
-# view p is one batched product (T, T) @ (T, B*V), none of which copies the activations (on one CPU
-# thread the copies and elementwise passes, not the arithmetic, are what a small model's time goes on).
+# Two internal layouts. ST-GCN works channel-last, (B, P, T, V, C). The hypergraph models work on the
+# (sequence, view) pairs of the batch in which anything was observed (``ViewRows``), channel-first,
+# (C, T, R, V) with R the pairs grouped by view: views never mix before the read-out, so a view in which
+# a pedestrian is not seen (more than 40 % of the pairs: most pedestrians are in one or two of the three
+# cameras) costs nothing, in training as at inference, whatever else the batch holds. A channel map is
+# then one matrix product (O, C) @ (C, T*R*V), a hypergraph Laplacian on the joints one product
+# (C*T*R, V) @ (V, V), and a temporal Laplacian of view p one batched product (T, T) @ (T, R_p*V) on the
+# rows of that view, none of which copies the activations (on one CPU thread the copies and elementwise
+# passes, not the arithmetic, are what a small model's time goes on).
+@dataclasses.dataclass(frozen=True)
+class ViewRows:
+    """The (sequence, view) pairs of a batch with an observed joint, ordered by view.
+
+    ``groups`` holds (view, start, stop) per view seen: rows [start, stop) are that view's pairs."""
+
+    sample: torch.Tensor  # (R,) batch row of each pair
+    view: torch.Tensor  # (R,) view of each pair
+    groups: tuple[tuple[int, int, int], ...]
+    batch: int
+
+    @classmethod
+    def of(cls, mask: torch.Tensor) -> ViewRows:
+        """The pairs of a joint mask (B, P, T, V)."""
+        seen = mask.amax(dim=(2, 3)) > 0  # (B, P)
+        pairs = torch.nonzero(seen.T)  # (R, 2): (view, sample), sorted by view
+        groups, start = [], 0
+        for p, n in enumerate(seen.sum(dim=0).tolist()):
+            if n:
+                groups.append((p, start, start + n))
+                start += n
+        return cls(pairs[:, 1], pairs[:, 0], tuple(groups), int(mask.shape[0]))
+
+    def __len__(self) -> int:
+        return int(self.sample.shape[0])
+
+    def pack_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """(B, P, T, V) -> the pairs' mask (T, R, V)."""
+        return mask[self.sample, self.view].transpose(0, 1).contiguous()
+
+    def unpack(self, y: torch.Tensor, num_views: int) -> torch.Tensor:
+        """Pair features (C, T, R, V) -> (C, P, T, B, V), zero in the pairs not held."""
+        c, t, _, v = y.shape
+        dense = y.new_zeros(c, num_views, t, self.batch, v)
+        dense[:, self.view, :, self.sample] = y.permute(2, 0, 1, 3)  # indexed dims come first: (R, C, T, V)
+        return dense
+
+    def per_sequence(self, per_row: torch.Tensor) -> torch.Tensor:
+        """Sum (R, ...) over each sequence's pairs: (B, ...)."""
+        return per_row.new_zeros(self.batch, *per_row.shape[1:]).index_add_(0, self.sample, per_row)
+
+
 class ChannelNorm(nn.Module):
     """Batch norm of the last (channel) axis over every other axis."""
 
@@ -139,22 +193,9 @@ class InputNorm(nn.Module):
         super().__init__()
         self.norm = nn.BatchNorm1d(in_channels * num_views * num_joints)
 
-    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        """``views`` (eval only): indices of the views ``x`` holds, a subset of all views."""
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, p, t, v = x.shape
-        y = x.permute(0, 2, 4, 1, 3).reshape(b, p * v * c, t)
-        if views is None:
-            y = self.norm(y)
-        else:
-            n = self.norm
-            idx = (views[:, None] * (v * c) + torch.arange(v * c)).reshape(-1)
-            mean, var = n.running_mean[idx], n.running_var[idx]
-            train = self.training
-            y = F.batch_norm(y, mean, var, n.weight[idx], n.bias[idx], train, n.momentum, n.eps)
-            if train:  # batch statistics of the views held; the others' running statistics stay as they are
-                with torch.no_grad():
-                    n.running_mean[idx] = mean
-                    n.running_var[idx] = var
+        y = self.norm(x.permute(0, 2, 4, 1, 3).reshape(b, p * v * c, t))
         return y.reshape(b, p, v, c, t).permute(0, 1, 4, 2, 3)
 
 
@@ -169,20 +210,27 @@ class ViewEmbedding(nn.Module):
         # a learnable code per (view, joint): lets weight-sharing graph layers tell joints apart
         self.joint_code = nn.Parameter(torch.zeros(num_views, num_joints, out))
 
-    def _params(self, views: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        return (self.weight, self.joint_code) if views is None else (self.weight[views], self.joint_code[views])
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Channel-last embedding (B, P, T, V, out) of every view."""
+        y = torch.einsum("bptvc,pco->bptvo", self.norm(x), self.weight)
+        return F.relu(y + self.joint_code[None, :, None, :, :])
 
-    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        """Channel-last embedding (B, P, T, V, out)."""
-        w, code = self._params(views)
-        y = torch.einsum("bptvc,pco->bptvo", self.norm(x, views), w)
-        return F.relu(y + code[None, :, None, :, :])
+    def packed(self, x: torch.Tensor, rows: ViewRows) -> torch.Tensor:
+        """The same embedding of the pairs ``rows`` of ``x`` (B, C, P, T, V), channel-first (out, T, R, V).
 
-    def channel_first(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        """The same embedding laid out channel-first, (out, P, T, B, V)."""
-        w, code = self._params(views)
-        y = torch.einsum("bptvc,pco->optbv", self.norm(x, views), w)
-        return F.relu(y + code.permute(2, 0, 1)[:, :, None, None, :])
+        The input norm of a view normalises over that view's pairs only (its running statistics are
+        updated from them in training; a view not seen keeps its statistics)."""
+        _, c, _, t, v = x.shape
+        bn = self.norm.norm
+        out = []
+        for view, start, stop in rows.groups:
+            y = x[rows.sample[start:stop], :, view].permute(0, 3, 1, 2).reshape(stop - start, v * c, t)
+            ch = slice(view * v * c, (view + 1) * v * c)  # a view of the buffers: updated in place
+            y = F.batch_norm(y, bn.running_mean[ch], bn.running_var[ch], bn.weight[ch], bn.bias[ch],
+                             self.training, bn.momentum, bn.eps)
+            y = torch.einsum("nvct,co->otnv", y.reshape(stop - start, v, c, t), self.weight[view])
+            out.append(y + self.joint_code[view].T[:, None, None, :])
+        return F.relu(out[0] if len(out) == 1 else torch.cat(out, dim=2))
 
 
 def pool_time(x: torch.Tensor, stride: int) -> torch.Tensor:
@@ -194,17 +242,17 @@ def pool_time(x: torch.Tensor, stride: int) -> torch.Tensor:
 
 
 def pool_time_channel_first(x: torch.Tensor, stride: int) -> torch.Tensor:
-    """Average (C, P, T, B, V) over non-overlapping windows of ``stride`` frames."""
+    """Average (C, T, ...) over non-overlapping windows of ``stride`` frames."""
     if stride == 1:
         return x
-    c, p, t, b, v = x.shape
-    return x.reshape(c, p, t // stride, stride, b, v).mean(dim=3)
+    c, t = x.shape[:2]
+    return x.reshape(c, t // stride, stride, *x.shape[2:]).mean(dim=2)
 
 
 def pool_mask(mask: torch.Tensor, stride: int, time_dim: int = 2) -> torch.Tensor:
     """A joint counts as observed in a pooled frame when it was observed in any of its frames.
 
-    ``mask`` is (B, P, T, V) (``time_dim`` 2) or (P, T, B, V) (``time_dim`` 1)."""
+    ``mask`` is (B, P, T, V) (``time_dim`` 2) or the pairs' (T, R, V) (``time_dim`` 0)."""
     if stride == 1:
         return mask
     shape = mask.shape
@@ -292,11 +340,11 @@ class DynamicSpatialAttention(nn.Module):
         self.score = nn.Sequential(nn.Linear(channels, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def weights(self, x: torch.Tensor) -> torch.Tensor:
-        """(P, B, V) attention of each joint in each view, for channel-first ``x`` (C, P, T, B, V)."""
-        return torch.sigmoid(self.score(x.mean(dim=2).permute(1, 2, 3, 0))).squeeze(-1)
+        """(R, V) attention of each joint of each pair, for channel-first ``x`` (C, T, R, V)."""
+        return torch.sigmoid(self.score(x.mean(dim=1).permute(1, 2, 0))).squeeze(-1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * (1.0 + self.weights(x)[None, :, None])
+        return x * (1.0 + self.weights(x))
 
 
 class SpatialHypergraphConv(nn.Module):
@@ -319,22 +367,20 @@ class SpatialHypergraphConv(nn.Module):
         self.attention = DynamicSpatialAttention(c_out) if attention else None
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Channel-first ``x`` (C, P, T, B, V), 0/1 ``mask`` (P, T, B, V) -> (C', P, T, B, V)."""
+        """Channel-first pairs ``x`` (C, T, R, V), 0/1 ``mask`` (T, R, V) -> (C', T, R, V)."""
         w, b, norm = _split_theta(self.theta, 3)
         o, v = w.shape[0] // 3, x.shape[-1]
         w0, wg = w[:o], w[o:]
         out = _channel_map(w0, x, b)  # Theta_I X + b
         if self.masked:
-            # G Theta X = M Hs C Hs^T M Theta X = M Hs C Hs^T Theta (M X) (M M = M, Theta mixes channels):
-            # the mask is applied once to the input and once to the sum of both hypergraphs' terms
+            # G Theta X = M D H C H^T D M Theta X per hypergraph (``masked_factors``): the mask and the
+            # vertex degrees scale the vertices on the way in and out, the products are with the fixed H
             m = mask.to(x.dtype)
-            yl, yj = _channel_map(wg, x * m).reshape(2, o, *x.shape[1:]).unbind(0)
-            hl, cl = self.limb.masked_factors(mask)
-            hj, cj = self.adjacent.masked_factors(mask)
-            zl = vertex_product(yl, hl) * cl
-            zj = vertex_product(yj, hj) * cj
-            r = torch.addmm(vertex_product(zl, hl.T).reshape(-1, v), zj.reshape(-1, zj.shape[-1]), hj.T)
-            out = torch.addcmul(out, r.reshape(out.shape), m)
+            yl, yj = _channel_map(wg, x).reshape(2, o, *x.shape[1:]).unbind(0)
+            for graph, y in ((self.limb, yl), (self.adjacent, yj)):
+                d, coef = graph.masked_factors(mask)
+                md, h = m * d, graph.incidence
+                out = torch.addcmul(out, vertex_product(vertex_product(y * md, h) * coef, h.T), md)
         else:
             # unbind, not slicing: the gradient is one stack, not zero-filled copies of the whole product
             yl, yj = _channel_map(wg, x).reshape(2, o, *x.shape[1:]).unbind(0)
@@ -355,18 +401,27 @@ class TemporalHypergraphConv(nn.Module):
         self.theta = Projection((1 + len(windows)) * c_in, c_out, bias=True)
         self.res = _residual(c_in, c_out)
 
-    def forward(self, x: torch.Tensor, views: torch.Tensor | None = None) -> torch.Tensor:
-        """Channel-first ``x`` (C, P, T, B, V) -> (C', P, T, B, V)."""
-        c, p, t, bsz, v = x.shape
-        k = 1 + len(self.graphs)
-        w, b, norm = _split_theta(self.theta, k)
-        o = w.shape[0] // k
-        out = _channel_map(w[:o], x, b).reshape(o * p, t, bsz * v)  # Theta_I X + b
-        terms = _channel_map(w[o:], x).reshape(k - 1, o * p, t, bsz * v).unbind(0)  # Theta_k X
-        for g, y in zip(self.graphs, terms):
-            lap = g() if views is None else g()[views]  # (P, T, T)
-            out = torch.baddbmm(out, lap.expand(o, p, t, t).reshape(o * p, t, t), y)
-        out = out.reshape(o, p, t, bsz, v)
+    def forward(self, x: torch.Tensor, groups: Sequence[tuple[int, int, int]]) -> torch.Tensor:
+        """Channel-first pairs ``x`` (C, T, R, V), their ``ViewRows.groups`` -> (C', T, R, V)."""
+        c, t, r, v = x.shape
+        k = len(self.graphs)
+        w, b, norm = self.theta.affine()
+        o = w.shape[0]
+        # Theta [X, G_1 X, ..] = Theta_0 X + sum_k G_k Theta_k X: one product gives Theta_0 X (with the
+        # bias) and every Theta_k X, laid out (o, k, T) so that [G_1 .. G_k] (T, k T) sums the terms
+        w = w.reshape(o, 1 + k, c)
+        y = _channel_map(torch.cat([w[:, 0], w[:, 1:].reshape(o * k, c)]), x,
+                         None if b is None else torch.cat([b, b.new_zeros(o * k)]))
+        y0, yk = y.split([o, o * k])
+        sizes = [stop - start for _, start, stop in groups]
+        # split, not slices: the gradient of split is one concatenation, that of a slice a zero-filled copy
+        y0, yk = y0.split(sizes, dim=2), yk.reshape(o, k * t, r, v).split(sizes, dim=2)
+        laps = [g() for g in self.graphs]  # (P, T, T) each
+        parts = []
+        for (view, _, _), a, ak in zip(groups, y0, yk):
+            lap = torch.cat([g[view] for g in laps], dim=1).expand(o, t, k * t)
+            parts.append(torch.baddbmm(a.flatten(2), lap, ak.flatten(2)).reshape(a.shape))
+        out = parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
         if norm:
             out = norm_channel_first(self.theta.bn.bn, out)
         return F.relu(out + _residual_channel_first(self.res, x))
@@ -392,16 +447,16 @@ class HypergraphBranch(nn.Module):
                 self.temporal.append(TemporalHypergraphConv(c_t, c_out, t, cfg.num_views, cfg.temporal_windows))
             c_in = c_out
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, groups: Sequence[tuple[int, int, int]]
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Channel-first ``x`` (C, P, T, B, V) and ``mask`` (P, T, B, V) -> (C', P, T', B, V), (P, T', B, V)."""
+        """Channel-first pairs ``x`` (C, T, R, V) and ``mask`` (T, R, V) -> (C', T', R, V), (T', R, V)."""
         for i, stride in enumerate(self.strides):
             if self.spatial:
                 x = self.spatial[i](x, mask)
             if self.temporal:
-                x = self.temporal[i](x, views)
+                x = self.temporal[i](x, groups)
             x = pool_time_channel_first(x, stride)
-            mask = pool_mask(mask, stride, time_dim=1)
+            mask = pool_mask(mask, stride, time_dim=0)
         return x, mask
 
 
@@ -424,25 +479,25 @@ class HGNN(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.fc = nn.Linear(cfg.channels[-1] * len(self.branch_names), cfg.num_classes)
 
-    def _branch_outputs(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
+    def _branch_outputs(self, x: torch.Tensor, mask: torch.Tensor, rows: ViewRows
                         ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-        """Each branch's output (C', P, T', B, V) and pooled mask (P, T', B, V)."""
-        h = self.embed.channel_first(x, views)
-        m = mask.permute(1, 2, 0, 3).contiguous()  # (P, T, B, V)
-        return {name: branch(h, m, views) for name, branch in self.branches.items()}
+        """Each branch's output on the pairs (C', T', R, V) and their pooled mask (T', R, V)."""
+        h = pool_time_channel_first(self.embed.packed(x, rows), self.cfg.input_stride)
+        m = pool_mask(rows.pack_mask(mask), self.cfg.input_stride, time_dim=0)
+        return {name: branch(h, m, rows.groups) for name, branch in self.branches.items()}
 
-    def branch_vertices(self, x: torch.Tensor, mask: torch.Tensor, views: torch.Tensor | None = None
-                        ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    def branch_vertices(self, x: torch.Tensor, mask: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """Per-branch vertex features (B, vertices, C') and how often each vertex was observed (B, vertices).
 
         Vertex features average the branch output over the frames (spatial vertices) or views (temporal
         vertices) in which the joint was observed, so empty views and dropped joints do not dilute them.
-        ``views`` (inference only): ``x`` and ``mask`` hold only these views.
         """
+        rows = ViewRows.of(mask)
+        p = self.cfg.num_views
         out = {}
-        for name, (y, m) in self._branch_outputs(x, mask, views).items():
-            ym = (y * m).permute(3, 1, 2, 4, 0)  # (B, P, T', V, C')
-            m = m.permute(2, 0, 1, 3)  # (B, P, T', V)
+        for name, (y, m) in self._branch_outputs(x, mask, rows).items():
+            ym = rows.unpack(y * m, p).permute(3, 1, 2, 4, 0)  # (B, P, T', V, C')
+            m = rows.unpack(m[None], p)[0].permute(2, 0, 1, 3)  # (B, P, T', V)
             b, c = ym.shape[0], ym.shape[-1]
             n_spa, n_tem = m.sum(dim=2), m.sum(dim=1)  # (B, P, V), (B, T', V)
             spa = (ym.sum(dim=2) / n_spa.clamp_min(1.0).unsqueeze(-1)).reshape(b, -1, c)  # P x I vertices
@@ -457,22 +512,16 @@ class HGNN(nn.Module):
         return torch.cat([f for f, _ in self.branch_vertices(x, mask).values()], dim=1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        # Views never mix before the read-out, and the read-out weighs vertices by how often they were
-        # observed, so a view with no observed joint in the whole batch cannot change the output: it is
-        # skipped (the same logits at inference, a fraction of the work: pedestrians are usually seen by
-        # one or two of the three cameras). In training the batch norms then see the views held only;
-        # batches grouped by the views seen (``agents.recognition.train``) make the saving count there.
-        views = None
-        seen = mask.amax(dim=(0, 2, 3)) > 0
-        if bool(seen.any()) and not bool(seen.all()):
-            views = torch.nonzero(seen).squeeze(1)
-            x, mask = x[:, :, views], mask[:, views]
+        rows = ViewRows.of(mask)
+        if len(rows) == 0:  # nothing observed anywhere in the batch: every read-out is empty
+            return self.fc(x.new_zeros(x.shape[0], self.fc.in_features))
         # The observation-weighted mean of a branch's vertices (spatial, temporal or both) is the mean of
-        # its output over every observed (view, frame, joint): computed so, without forming the vertices.
+        # its output over every observed (view, frame, joint) of the sequence: computed so, per pair, then
+        # summed over each sequence's pairs, without forming the vertices.
         pooled = []
-        for y, m in self._branch_outputs(x, mask, views).values():
-            total = m.sum(dim=(0, 1, 3))  # (B,)
-            s = torch.einsum("cptbv,ptbv->bc", y, m)
+        for y, m in self._branch_outputs(x, mask, rows).values():
+            s = rows.per_sequence(torch.einsum("ctrv,trv->rc", y, m))  # (B, C')
+            total = rows.per_sequence(m.sum(dim=(0, 2)))  # (B,)
             pooled.append(s / total.clamp_min(1.0)[:, None])
         return self.fc(self.drop(torch.cat(pooled, dim=1)))
 
@@ -548,7 +597,8 @@ class STGCN(nn.Module):
         self.fc = nn.Linear(cfg.channels[-1], cfg.num_classes)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        h = self.embed(x)
+        h = pool_time(self.embed(x), self.cfg.input_stride)
+        mask = pool_mask(mask, self.cfg.input_stride)
         for blk in self.blocks:
             h = blk(h)
             mask = pool_mask(mask, blk.stride)
