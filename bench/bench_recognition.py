@@ -2,7 +2,10 @@
 
 Times the current implementation against the one at a git revision (``--baseline-rev``, default the
 last commit before the channel-first rewrite), on the same generated sequences, interleaved repeat by
-repeat so load from other jobs falls on all alike. Clock: process CPU time (``time.process_time``),
+repeat so load from other jobs falls on all alike. Each version runs its own default architecture
+(``current``: graph layers from 5 Hz, ``input_stride`` 2); ``current_10hz`` is the current code with the
+baseline's frame rates (``input_stride`` 1, strides 2, 2, 2), which separates the code from the
+architecture. Random batches, as the results protocol trains. Clock: process CPU time (``time.process_time``),
 one torch thread; waiting for a core shared with other jobs is not counted, contention for memory
 bandwidth is. The baseline's modules are read with ``git show`` into a temporary package: nothing in
 the work tree changes.
@@ -29,6 +32,7 @@ from bench.harness import machine_info
 BASELINE_REV = "ed58aae"  # HGNN-MSTF with channel-last einsum convolutions
 TARGET_EPOCH_SPEEDUP = 5.0
 TARGET_INFERENCE_MS = 1.0
+TEN_HZ = {"input_stride": 1, "strides": (2, 2, 2)}  # the baseline's frame rates, in the current code
 
 
 def baseline_models(rev: str, root: Path, into: Path):
@@ -46,7 +50,7 @@ def baseline_models(rev: str, root: Path, into: Path):
     return importlib.import_module("recognition_rev.models")
 
 
-def _epoch_seconds(models, data, cfg_kwargs: dict, grouped: bool, batch_size: int, seed: int) -> float:
+def _epoch_seconds(models, data, cfg_kwargs: dict, batch_size: int, seed: int) -> float:
     """CPU seconds of one training epoch (forward, backward, SGD step) over ``data``."""
     import torch
     from torch.nn import functional as F
@@ -57,7 +61,7 @@ def _epoch_seconds(models, data, cfg_kwargs: dict, grouped: bool, batch_size: in
     model = models.build_model(models.ModelConfig(**cfg_kwargs)).train()
     opt = torch.optim.SGD(model.parameters(), lr=0.05, momentum=0.9, weight_decay=4e-4)
     rng = np.random.default_rng(seed)
-    batches = epoch_batches(rng.permutation(len(data)), batch_size, data.view_patterns() if grouped else None, rng)
+    batches = epoch_batches(rng.permutation(len(data)), batch_size)
     x, m, y = data.take(batches[0])  # warm-up step, not timed
     F.cross_entropy(model(x, m), y).backward()
     opt.zero_grad(set_to_none=True)
@@ -113,16 +117,16 @@ def run(data_dir: str | None, baseline_rev: str, repeats: int, rows: int, sequen
            "num_frames": int(arrays["joints3d"].shape[1]), "num_classes": len(meta["classes"])}
     with tempfile.TemporaryDirectory() as tmp:
         base = baseline_models(baseline_rev, root, Path(tmp))
-        variants = {"baseline": (base, False), "current": (current, False), "current_grouped": (current, True)}
+        variants = {"baseline": (base, cfg), "current_10hz": (current, {**cfg, **TEN_HZ}), "current": (current, cfg)}
         epoch = {k: [] for k in variants}
         for r in range(repeats):
-            for name, (mod, grouped) in variants.items():
-                epoch[name].append(_epoch_seconds(mod, tr, cfg, grouped, batch_size, seed=r))
+            for name, (mod, kw) in variants.items():
+                epoch[name].append(_epoch_seconds(mod, tr, kw, batch_size, seed=r))
                 print(f"repeat {r}: {name} {epoch[name][-1]:.1f} s CPU / epoch", flush=True)
         infer = {}
-        for name, mod in (("baseline", base), ("current", current)):
-            infer[name] = {"eager_ms": _inference_ms(mod, te, cfg, sequences, traced=False),
-                           "traced_ms": _inference_ms(mod, te, cfg, sequences, traced=True)}
+        for name, (mod, kw) in variants.items():
+            infer[name] = {"eager_ms": _inference_ms(mod, te, kw, sequences, traced=False),
+                           "traced_ms": _inference_ms(mod, te, kw, sequences, traced=True)}
     med = {k: float(np.median(v)) for k, v in epoch.items()}
     return {
         "machine": machine_info(), "baseline_rev": baseline_rev, "data": str(data), "train_rows": len(tr),

@@ -454,3 +454,30 @@ def test_validation_subjects_come_from_the_training_subjects():
     fit, val = validation_rows(arrays, train_rows, 2)
     assert set(arrays["subject"][val]) == {2, 6} and set(arrays["subject"][fit]) == {0, 4, 8}
     assert len(fit) + len(val) == len(train_rows)
+
+
+def test_quick_experiments_write_the_table_with_visibility_and_size_curves(tmp_path):
+    import dataclasses
+    import json
+
+    from agents.recognition.experiments import ExperimentConfig, run_experiments
+
+    cfg = dataclasses.replace(ExperimentConfig.quick(), models=("hgnn_mstf", "mlp"), size_models=("mlp",),
+                              protocols=("cross_subject",), seeds=(0,))
+    res = run_experiments(cfg, out_dir=tmp_path / "out", docs_dir=tmp_path / "docs", progress=False, intention=False)
+    vis = res["visibility"]["protocols"]["cross_subject"]
+    assert sum(vis["counts"]) == res["table"]["cross_subject"]["mlp"]["test_rows"]
+    assert set(vis["accuracy"]) == {"hgnn_mstf", "mlp"} and all(0 <= a <= 1 for a in vis["accuracy"]["mlp"])
+    assert [(t["size"], t["model"]) for t in res["sizes"]["table"]] == [(24, "mlp"), (48, "mlp")]
+    assert [t["train_rows"] for t in res["sizes"]["table"]] == [24, 48]
+    md = (tmp_path / "docs" / "results.md").read_text()
+    assert "## Accuracy against visibility" in md and "## Accuracy against training-set size" in md
+    assert (tmp_path / "docs" / "curves" / "sizes.png").stat().st_size > 0
+    assert "test_correct" not in json.dumps(json.loads((tmp_path / "docs" / "results.json").read_text())["runs"])
+    again = run_experiments(cfg, out_dir=tmp_path / "out", docs_dir=tmp_path / "docs2", progress=False, intention=False)
+    assert again["runs_trained_in_this_invocation"] == 0  # every run, size-curve runs too, read back
+    assert again["sizes"]["table"] == res["sizes"]["table"]
+    with pytest.raises(ValueError, match="size_models"):
+        ExperimentConfig(models=("mlp",), size_models=("stgcn",), view_ablations=())
+    with pytest.raises(ValueError, match="view_ablations"):
+        ExperimentConfig(models=("mlp",), size_models=())

@@ -49,14 +49,20 @@ def _eval(a: argparse.Namespace) -> int:
 
 
 def _experiments(a: argparse.Namespace) -> int:
-    from agents.recognition.experiments import ExperimentConfig, run_experiments
-
     import dataclasses
 
+    from agents.recognition.experiments import ExperimentConfig, run_experiments
+
     cfg = ExperimentConfig.quick() if a.quick else ExperimentConfig()
+    if a.models is not None:  # the size curve and the view ablations default to the models compared
+        if a.size_models is None:
+            a.size_models = [m for m in cfg.size_models if m in a.models]
+        if a.view_ablations is None and "hgnn_mstf" not in a.models:
+            a.view_ablations = []
     overrides = {k: (tuple(v) if isinstance(v, list) else v) for k, v in
                  (("models", a.models), ("protocols", a.protocols), ("seeds", a.seeds), ("widths", a.widths),
-                  ("lrs", a.lrs), ("max_epochs", a.max_epochs), ("patience", a.patience)) if v is not None}
+                  ("lrs", a.lrs), ("max_epochs", a.max_epochs), ("patience", a.patience), ("sizes", a.sizes),
+                  ("size_models", a.size_models), ("view_ablations", a.view_ablations)) if v is not None}
     run_experiments(dataclasses.replace(cfg, **overrides), out_dir=a.out, docs_dir=a.docs, jobs=a.jobs,
                     progress=not a.no_progress)
     return 0
@@ -129,6 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--max-epochs", type=int, default=None, help="epochs at most per run (default: 60)")
     x.add_argument("--patience", type=int, default=None,
                    help="early stop after this many epochs without a better validation accuracy (default: 10)")
+    x.add_argument("--sizes", type=int, nargs="*", default=None,
+                   help="training-set sizes of the size curve, none to skip it (default: 800 3200 12800)")
+    x.add_argument("--size-models", nargs="+", default=None, choices=MODEL_NAMES,
+                   help="models of the size curve (default: hgnn_mstf stgcn mlp)")
+    x.add_argument("--view-ablations", nargs="*", default=None, choices=("cameras_only", "skeleton_3d_only"),
+                   help="HGNN-MSTF trained on fewer views, none to skip (default: cameras_only skeleton_3d_only)")
     x.add_argument("--quick", action="store_true",
                    help="tiny sizes, to check the pipeline end to end (default: the full sizes)")
     x.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")

@@ -41,6 +41,10 @@ from unicve_sim.validation import check_fields
 MODEL_LABELS = {"hgnn_mstf": "HGNN-MSTF", "hgnn_spa": "HGNN-SPA", "hgnn_tem": "HGNN-TEM", "stgcn": "ST-GCN",
                 "mlp": "MLP"}
 PROTOCOL_LABELS = {"cross_subject": "cross-subject", "cross_view": "cross-view"}
+#: the view ablations: the input views HGNN-MSTF reads instead of the three cameras and the 3D skeleton
+VIEW_ABLATIONS = {"cameras_only": {"use_3d": False}, "skeleton_3d_only": {"camera_views": ()}}
+VIEW_ABLATION_LABELS = {"cameras_only": "HGNN-MSTF, the three camera views only (no 3D skeleton)",
+                        "skeleton_3d_only": "HGNN-MSTF, the 3D skeleton only (no camera view)"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +80,14 @@ class ExperimentConfig:
     mlp_per_width: int = 8
     group_by_views: bool = False  # view-grouped batches: faster HGNN epochs, but they unsettle ST-GCN's norms
     timing_repeats: int = 50
+    # accuracy against training-set size: cross-subject, each model at its chosen (width, lr), seed seeds[0],
+    # on datasets of 2 x size sequences (half of the subjects train); () skips it
+    sizes: tuple[int, ...] = (800, 3200, 12800)
+    size_models: tuple[str, ...] = ("hgnn_mstf", "stgcn", "mlp")
+    size_max_epochs: int = 25
+    size_patience: int = 5
+    # multi-view fusion ablated: HGNN-MSTF at its chosen (width, lr), every seed and protocol, on fewer views
+    view_ablations: tuple[str, ...] = ("cameras_only", "skeleton_3d_only")
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -91,6 +103,20 @@ class ExperimentConfig:
         for f in ("max_epochs", "batch_size", "val_every", "samples", "subjects", "mlp_per_width"):
             if not (isinstance(getattr(self, f), int) and getattr(self, f) > 0):
                 raise ValueError(f"ExperimentConfig.{f} must be a positive int, got {getattr(self, f)!r}")
+        for v in self.view_ablations:
+            if v not in VIEW_ABLATIONS:
+                raise ValueError(f"unknown view ablation {v!r}; valid: {', '.join(VIEW_ABLATIONS)}")
+        if self.view_ablations and "hgnn_mstf" not in self.models:
+            raise ValueError("view_ablations ablate HGNN-MSTF, which is not among the models compared")
+        for m in self.size_models:
+            if m not in self.models:
+                raise ValueError(f"size_models names {m!r}, which is not among the models compared {self.models!r}")
+        for n in self.sizes:
+            if not (isinstance(n, int) and n > 0 and n % 4 == 0):
+                raise ValueError(f"ExperimentConfig.sizes must be positive multiples of 4, got {n!r}")
+        for f in ("size_max_epochs", "size_patience"):
+            if not (isinstance(getattr(self, f), int) and getattr(self, f) >= 0):
+                raise ValueError(f"ExperimentConfig.{f} must be a non-negative int, got {getattr(self, f)!r}")
         if self.val_every < 2:
             raise ValueError(f"ExperimentConfig.val_every must be at least 2 (some subjects train), got {self.val_every!r}")
 
@@ -98,7 +124,7 @@ class ExperimentConfig:
     def quick(cls) -> ExperimentConfig:
         """A tiny end-to-end check of the pipeline (numbers meaningless)."""
         return cls(samples=96, subjects=8, seeds=(0, 1), max_epochs=2, patience=1, widths=(8,), lrs=(0.05,),
-                   timing_repeats=3)
+                   timing_repeats=3, sizes=(24, 48), size_max_epochs=2, size_patience=1)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -129,18 +155,157 @@ def ensure_dataset(out_dir: Path, samples: int, seed: int, subjects: int, **opti
     return out_dir
 
 
+def _spec(base: dict[str, Any], rows: dict[str, list[int]], root: Path, p: str, m: str, seed: int, width: int,
+          lr: float, stage: str) -> dict[str, Any]:
+    """One run's specification: the shared settings, its rows, and a run directory named by its settings."""
+    return {**base, "protocol": p, "model": m, "seed": seed, "width": width, "lr": lr, "stage": stage,
+            "fit_rows": rows["fit"], "val_rows": rows["val"], "test_rows": rows["test"],
+            "run_dir": str(root / p / m / f"w{width}_lr{lr:g}_seed{seed}")}
+
+
+def _view_ablation_spec(spec: dict[str, Any], ablation: str) -> dict[str, Any]:
+    """``spec`` trained on the views of ``ablation`` instead of all of them, in a run directory of its own."""
+    run_dir = Path(spec["run_dir"])
+    return {**spec, "input": VIEW_ABLATIONS[ablation], "view_ablation": ablation,
+            "run_dir": str(run_dir.parent.with_name(f"{run_dir.parent.name}+{ablation}") / run_dir.name)}
+
+
+def size_curve(cfg: ExperimentConfig, out: Path, chosen: dict[str, dict[str, dict[str, Any]]], jobs: int,
+               progress: bool) -> dict[str, Any]:
+    """Cross-subject test accuracy against the number of training sequences (``cfg.sizes``).
+
+    Each size n is a dataset of its own, 2 n sequences by the same 40 subjects (generator seed
+    ``data_seed``), split like the table's (half of the subjects train, every ``val_every``-th of those
+    validates); each of ``size_models`` is trained once (seed ``seeds[0]``) at the (width, lr) the table's
+    validation chose, at most ``size_max_epochs`` epochs with patience ``size_patience``, and tested once."""
+    from tqdm import tqdm
+
+    from agents.recognition.data import load_dataset, split_rows
+
+    base = {"max_epochs": cfg.size_max_epochs, "patience": cfg.size_patience, "batch_size": cfg.batch_size,
+            "mlp_per_width": cfg.mlp_per_width, "group_by_views": cfg.group_by_views}
+    specs, shapes = [], {}
+    for n in cfg.sizes:
+        samples = 2 * n
+        data_dir = ensure_dataset(out / f"data_{samples}_s{cfg.data_seed}", samples, cfg.data_seed, cfg.subjects)
+        arrays, meta = load_dataset(data_dir)
+        train_rows, test_rows = split_rows(arrays, meta, "cross_subject")
+        fit, val = validation_rows(arrays, train_rows, cfg.val_every)
+        rows = {"fit": fit.tolist(), "val": val.tolist(), "test": test_rows.tolist()}
+        shapes[n] = {"train_rows": len(train_rows), "fit_rows": len(fit), "val_rows": len(val), "test_rows": len(test_rows)}
+        for m in cfg.size_models:
+            c = chosen["cross_subject"][m]
+            specs.append(_spec({**base, "data": str(data_dir)}, rows, out / "sizes" / f"{samples}_s{cfg.data_seed}",
+                               "cross_subject", m, cfg.seeds[0], c["width"], c["lr"], "final"))
+    bar = tqdm(total=len(specs), desc="size curve runs", unit="run", disable=not progress)
+    runs = _run_all(specs, jobs, bar)
+    bar.close()
+    table = []
+    for n, spec_n in zip([n for n in cfg.sizes for _ in cfg.size_models], specs):
+        r = next(q for q in runs if q["run_dir"] == spec_n["run_dir"])
+        table.append({"size": n, **shapes[n], "model": r["model"], "width": r["width"], "lr": r["lr"],
+                      "accuracy": r["accuracy"], "val_accuracy": r["val_accuracy"], "best_epoch": r["best_epoch"],
+                      "epochs_run": r["epochs_run"], "train_seconds": r["train_seconds"],
+                      "best_epoch_train_acc": r["history"][r["best_epoch"] - 1]["train_acc"]})
+    plot = {"x": list(cfg.sizes), "xlabel": "training sequences (cross-subject; log scale)", "logx": True,
+            "ylabel": "test accuracy", "title": "Accuracy against training-set size (one seed each)",
+            "series": {MODEL_LABELS[m]: [next(t["accuracy"] for t in table if t["size"] == n and t["model"] == m)
+                                         for n in cfg.sizes] for m in cfg.size_models}}
+    return {"table": table, "plot": plot, "runs_trained": int(sum(r["trained_now"] for r in runs)),
+            "settings": {k: getattr(cfg, k) for k in ("sizes", "size_models", "size_max_epochs", "size_patience")}}
+
+
+def visibility_table(runs: list[dict[str, Any]], arrays: dict[str, np.ndarray], test_rows: dict[str, list[int]],
+                     models: tuple[str, ...], bins: int = 4) -> dict[str, Any]:
+    """Test accuracy of the final runs by how much of the pedestrian the cameras saw.
+
+    A sequence's visibility is the fraction of its (camera, frame, joint) entries observed, the
+    quantity the dataset summary reports over all sequences; the test rows of each protocol are cut at
+    its quantiles into ``bins`` equal-count bins. The composition says why the fraction is low: how
+    many of the three cameras see a pedestrian at all, and how much of the body a camera that sees it
+    observes."""
+    out: dict[str, Any] = {"protocols": {}}
+    for p, rows in test_rows.items():
+        vis = arrays["visible"][np.asarray(rows)]  # (N, cameras, T, V)
+        frac = vis.mean(axis=(1, 2, 3))
+        seen = vis.any(axis=(2, 3))  # (N, cameras)
+        within = vis.mean(axis=(2, 3))[seen]
+        edges = np.quantile(frac, np.linspace(0.0, 1.0, bins + 1))
+        which = np.clip(np.searchsorted(edges, frac, side="right") - 1, 0, bins - 1)
+        per_model = {}
+        for m in models:
+            correct = np.array([r["test_correct"] for r in runs if r["protocol"] == p and r["model"] == m], float)
+            if correct.size == 0:
+                continue
+            per_model[m] = [float(correct[:, which == b].mean()) for b in range(bins)]  # mean over seeds and rows
+        out["protocols"][p] = {
+            "edges": edges.tolist(), "counts": np.bincount(which, minlength=bins).tolist(),
+            "bin_mean_visibility": [float(frac[which == b].mean()) for b in range(bins)],
+            "accuracy": per_model,
+            "composition": {"mean_visibility": float(frac.mean()),
+                            "cameras_seeing": {str(k): int(v) for k, v in
+                                               zip(*np.unique(seen.sum(axis=1), return_counts=True))},
+                            "within_seen_camera_visibility": float(within.mean()) if within.size else 0.0}}
+    p0 = "cross_subject" if "cross_subject" in out["protocols"] else next(iter(out["protocols"]))
+    v = out["protocols"][p0]
+    out["plot"] = {"x": v["bin_mean_visibility"], "xlabel": "visible fraction of (camera, frame, joint) entries "
+                   "(bin mean)", "logx": False, "ylabel": "test accuracy",
+                   "title": f"Accuracy against visibility, {PROTOCOL_LABELS[p0]} (quartile bins, mean over seeds)",
+                   "series": {MODEL_LABELS[m]: a for m, a in v["accuracy"].items()}}
+    return out
+
+
+def _save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as a PNG, atomically, and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from unicve_sim.io import atomic_path
+
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.getvalue())
+    return path
+
+
+def plot_lines(spec: dict[str, Any], path: Path) -> Path:
+    """One line per series over ``spec['x']`` (the size and visibility curves)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for name, ys in spec["series"].items():
+        ax.plot(spec["x"], ys, "o-", lw=1.2, ms=4, label=name)
+    if spec.get("logx"):
+        ax.set_xscale("log")
+        ax.set_xticks(spec["x"], [f"{x:,}" for x in spec["x"]])
+    ax.set_xlabel(spec["xlabel"])
+    ax.set_ylabel(spec["ylabel"])
+    ax.set_title(spec["title"], fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save_figure(fig, path)
+
+
 def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """One training run: train (or read back) with validation-based early stopping; test only if asked."""
     import torch
 
     from agents.recognition.data import load_dataset, tensor_set
-    from agents.recognition.evaluate import evaluate
+    from agents.recognition.evaluate import predict, summarise
     from agents.recognition.models import ModelConfig, parameter_count
     from agents.recognition.train import FINAL, TrainConfig, load_bundle, train
 
     torch.set_num_threads(1)
     run_dir = Path(spec["run_dir"])
-    icfg = InputConfig()
+    icfg = InputConfig(**spec.get("input", {}))
     arrays, meta = load_dataset(spec["data"])
     classes = list(meta["classes"])
     width = spec["width"]
@@ -165,15 +330,18 @@ def _run_one(spec: dict[str, Any]) -> dict[str, Any]:
     else:
         history, best_epoch, best_val = bundle["history"], bundle["best_epoch"], bundle["best_val_accuracy"]
     out = {k: spec[k] for k in ("model", "protocol", "seed", "width", "lr", "stage")}
+    out["view_ablation"] = spec.get("view_ablation")
     out.update({"best_epoch": best_epoch, "val_accuracy": best_val, "epochs_run": len(history),
                 "history": history, "fit_rows": len(spec["fit_rows"]), "val_rows": len(spec["val_rows"]),
                 "parameters": parameter_count(model), "train_seconds": float(sum(h["seconds"] for h in history)),
                 "wall_seconds": time.perf_counter() - t0, "trained_now": bundle is None, "run_dir": str(run_dir)})
     if spec["stage"] == "final":  # the test split, once, with the weights the validation set chose
         te = tensor_set(arrays, np.asarray(spec["test_rows"]), icfg)
-        ev = evaluate(model, te, classes)
+        probs, labels = predict(model, te)
+        ev = summarise(probs, labels, classes)
         out.update({"accuracy": ev["accuracy"], "confusion": ev["confusion"],
-                    "per_class_accuracy": ev["per_class_accuracy"], "test_rows": len(spec["test_rows"])})
+                    "per_class_accuracy": ev["per_class_accuracy"], "test_rows": len(spec["test_rows"]),
+                    "test_correct": (probs.argmax(axis=1) == labels).tolist()})
     return out
 
 
@@ -257,9 +425,7 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
             "batch_size": cfg.batch_size, "mlp_per_width": cfg.mlp_per_width, "group_by_views": cfg.group_by_views}
 
     def spec(p: str, m: str, seed: int, width: int, lr: float, stage: str) -> dict[str, Any]:
-        return {**base, "protocol": p, "model": m, "seed": seed, "width": width, "lr": lr, "stage": stage,
-                "fit_rows": rows[p]["fit"], "val_rows": rows[p]["val"], "test_rows": rows[p]["test"],
-                "run_dir": str(out / "runs" / f"{cfg.samples}_s{cfg.data_seed}" / p / m / f"w{width}_lr{lr:g}_seed{seed}")}
+        return _spec(base, rows[p], out / "runs" / f"{cfg.samples}_s{cfg.data_seed}", p, m, seed, width, lr, stage)
 
     grid = cfg.grid()
     tuning = [spec(p, m, cfg.seeds[0], w, lr, "tune") for p in cfg.protocols for m in cfg.models for w, lr in grid]
@@ -277,8 +443,15 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
                                       "best_epoch": r["best_epoch"], "epochs_run": r["epochs_run"]} for r in cands]}
     finals = [spec(p, m, s, chosen[p][m]["width"], chosen[p][m]["lr"], "final")
               for p in cfg.protocols for m in cfg.models for s in cfg.seeds]
+    # the view ablations ride with the finals: HGNN-MSTF's chosen setting on fewer views
+    finals += [_view_ablation_spec(f, a) for a in cfg.view_ablations for f in finals if f["model"] == "hgnn_mstf"]
+    bar.total += len(finals) - len(cfg.protocols) * len(cfg.models) * len(cfg.seeds)
     runs = _run_all(finals, jobs, bar)  # the seed-0 final run reads back its tuning run's weights
     bar.close()
+    ablated = [r for r in runs if r["view_ablation"]]
+    runs = [r for r in runs if not r["view_ablation"]]
+    sizes = (size_curve(cfg, out, chosen, jobs, progress)
+             if cfg.sizes and cfg.size_models and "cross_subject" in chosen else None)
     train_wall = time.perf_counter() - t_start
     widths = {m: chosen[cfg.protocols[0]][m]["width"] for m in cfg.models}
     if "mlp" in cfg.models:
@@ -309,6 +482,15 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
             plots[f"{p}/{m}"] = str(path)
         plots[f"{p}/curves"] = str(plot_curves([r for r in runs if r["protocol"] == p], docs / "curves" / f"{p}.png",
                                                PROTOCOL_LABELS[p]))
+    visibility = visibility_table(runs, arrays, {p: rows[p]["test"] for p in cfg.protocols}, cfg.models)
+    plots["visibility"] = str(plot_lines(visibility["plot"], docs / "curves" / "visibility.png"))
+    if sizes is not None:
+        plots["sizes"] = str(plot_lines(sizes["plot"], docs / "curves" / "sizes.png"))
+    view_ablations = {p: {a: [r["accuracy"] for r in sorted(ablated, key=lambda r: r["seed"])
+                             if r["protocol"] == p and r["view_ablation"] == a] for a in cfg.view_ablations}
+                      for p in cfg.protocols}
+    for r in runs + ablated:
+        r.pop("test_correct")
     result = {"config": cfg.to_dict(), "dataset": {"dir": str(data_dir), "seed": cfg.data_seed,
                                                    "samples": cfg.samples, "subjects": cfg.subjects,
                                                    "frames": meta["frames"], "fps": meta["fps"],
@@ -316,12 +498,16 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
                                                    "splits": meta["splits"], "generator_config": meta["config"]},
               "classes": classes, "table": table, "models": timing, "plots": plots,
               "training_wall_seconds": train_wall,
-              "runs_trained_in_this_invocation": int(sum(r["trained_now"] for r in tuned + runs)),
+              "runs_trained_in_this_invocation": int(sum(r["trained_now"] for r in tuned + runs + ablated)
+                                                     + (sizes["runs_trained"] if sizes else 0)),
               "sum_of_run_training_seconds": float(sum(r["train_seconds"] for r in tuned)
                                                    + sum(r["train_seconds"] for r in runs if r["seed"] != cfg.seeds[0])),
               "tuning_runs": sorted(({k: v for k, v in r.items() if k != "history"} for r in tuned),
                                     key=lambda r: (r["protocol"], r["model"], r["width"], r["lr"])),
-              "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"]))}
+              "runs": sorted(runs, key=lambda r: (r["protocol"], r["model"], r["seed"])),
+              "visibility": visibility, "sizes": sizes, "view_ablations": view_ablations,
+              "view_ablation_runs": sorted(({k: v for k, v in r.items() if k != "history"} for r in ablated),
+                                           key=lambda r: (r["protocol"], r["view_ablation"], r["seed"]))}
     if intention:
         from agents.recognition.intent import default_checkpoint
 
@@ -335,14 +521,10 @@ def run_experiments(cfg: ExperimentConfig = ExperimentConfig(), out_dir: str | P
 
 def plot_curves(runs: list[dict[str, Any]], path: Path, title: str) -> Path:
     """Validation (solid) and training (dotted) accuracy per epoch of every final run."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from unicve_sim.io import atomic_path
 
     fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=110)
     colours = {}
@@ -360,14 +542,7 @@ def plot_curves(runs: list[dict[str, Any]], path: Path, title: str) -> Path:
     ax.set_title(f"{title}: validation (solid, dot = kept epoch) and training (dotted)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(buf.getvalue())
-    return path
+    return _save_figure(fig, path)
 
 
 def _fmt_pct(mean: float, std: float) -> str:
@@ -413,8 +588,9 @@ def results_markdown(result: dict[str, Any]) -> str:
                      f" {t['cpu_ms_per_sequence_traced']:.1f} | {t['cpu_ms_per_sequence_batch8']:.1f} |")
     lines += ["", ("CPU ms: median thread CPU time of one forward pass, one torch thread, at the width chosen for "
                    f"{PROTOCOL_LABELS[protos[0]]}; traced: the frozen TorchScript graph the intention module runs "
-                   "(agents/recognition/inference.py)."), "", "Per run (test accuracy; validation accuracy and the "
-                   "epoch kept; epochs run; training accuracy at the kept epoch; training time):", ""]
+                   "(agents/recognition/inference.py)."), "",
+              ("Per run (test accuracy; validation accuracy and the epoch kept; epochs run; training accuracy at the "
+               "kept epoch; training time):"), ""]
     for p in protos:
         for m in cfg["models"]:
             r = result["table"][p][m]
@@ -435,9 +611,77 @@ def results_markdown(result: dict[str, Any]) -> str:
               (f"Runs trained by this invocation: {result['runs_trained_in_this_invocation']} (the others were read back "
                f"from their run directories); whole command {result.get('wall_seconds', result['training_wall_seconds']) / 60:.1f} "
                f"min; sum over all runs of their training time: {result['sum_of_run_training_seconds'] / 60:.1f} min."), ""]
+    if any(result.get("view_ablations", {}).values()):
+        lines += ablation_markdown(result)
+    if result.get("visibility"):
+        lines += visibility_markdown(result["visibility"], cfg["models"])
+    if result.get("sizes"):
+        lines += sizes_markdown(result["sizes"])
     if "intention" in result:
         lines += intention_markdown(result["intention"])
     return "\n".join(lines) + "\n"
+
+
+def ablation_markdown(result: dict[str, Any]) -> list[str]:
+    """The paper's parts taken out of HGNN-MSTF, each at the setting validation chose for the full model."""
+    cfg, protos, table = result["config"], result["config"]["protocols"], result["table"]
+    rows = [("HGNN-MSTF (spatial, temporal and spatiotemporal branches; 3 cameras + 3D)",
+             [table[p]["hgnn_mstf"]["accuracies"] for p in protos])]
+    rows += [(f"{MODEL_LABELS[m]}: the {'spatial' if m == 'hgnn_spa' else 'temporal'} branch only (own grid point)",
+              [table[p][m]["accuracies"] for p in protos]) for m in ("hgnn_spa", "hgnn_tem") if m in cfg["models"]]
+    rows += [(VIEW_ABLATION_LABELS[a], [result["view_ablations"][p][a] for p in protos]) for a in cfg["view_ablations"]]
+    lines = ["## Ablations", "",
+             ("Test accuracy (mean +- sample std over seeds) with parts of HGNN-MSTF removed. The view ablations "
+              "train HGNN-MSTF at the (width, lr) validation chose for the full model, with every seed; the "
+              "branch ablations are models of the table (their own grid point). Context (the map region that turns "
+              "a gesture into an intention) is ablated in the intention experiment below (gesture-only accuracy)."),
+             "", "| variant | " + " | ".join(f"{PROTOCOL_LABELS[p]} acc. (%)" for p in protos) + " |",
+             "|---|" + "---|" * len(protos)]
+    for label, accs in rows:
+        cells = [_fmt_pct(float(np.mean(a)), float(np.std(a, ddof=1)) if len(a) > 1 else 0.0) if a else "-"
+                 for a in accs]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def visibility_markdown(vis: dict[str, Any], models: list[str]) -> list[str]:
+    lines = ["## Accuracy against visibility", "",
+             ("Test accuracy of the final runs (mean over seeds) by the visible fraction of each test sequence's "
+              "(camera, frame, joint) entries, in quartile bins of the test split. Plot: "
+              "`docs/recognition/curves/visibility.png`."), ""]
+    for p, v in vis["protocols"].items():
+        c = v["composition"]
+        k = sorted(c["cameras_seeing"])
+        lines += [f"{PROTOCOL_LABELS[p]}: mean visibility {c['mean_visibility']:.2f}; test sequences seen by "
+                  f"{' / '.join(k)} of the three cameras: {' / '.join(str(c['cameras_seeing'][i]) for i in k)}; a "
+                  f"camera that sees the pedestrian observes {100 * c['within_seen_camera_visibility']:.0f} % of the "
+                  "(frame, joint) entries.", "",
+                  "| model | " + " | ".join(f"{lo:.2f}-{hi:.2f} (n = {n})" for lo, hi, n in
+                                           zip(v["edges"][:-1], v["edges"][1:], v["counts"])) + " |",
+                  "|---|" + "---|" * len(v["counts"])]
+        for m in models:
+            if m in v["accuracy"]:
+                lines.append(f"| {MODEL_LABELS[m]} | " + " | ".join(f"{100 * a:.1f}" for a in v["accuracy"][m]) + " |")
+        lines.append("")
+    return lines
+
+
+def sizes_markdown(sizes: dict[str, Any]) -> list[str]:
+    st = sizes["settings"]
+    lines = ["## Accuracy against training-set size", "",
+             (f"Cross-subject, one seed, each model at the (width, lr) the table's validation chose; a dataset of "
+              f"2 n sequences per size n (the table's subjects, half of them train), at most {st['size_max_epochs']} "
+              f"epochs with patience {st['size_patience']}, test split evaluated once. Plot: "
+              "`docs/recognition/curves/sizes.png`."), "",
+             "| training sequences | model | test acc. (%) | val acc. (%) @ epoch / run | train acc. at that epoch (%) "
+             "| fit / val / test rows | training time |",
+             "|---|---|---|---|---|---|---|"]
+    for t in sizes["table"]:
+        lines.append(f"| {t['size']:,} | {MODEL_LABELS[t['model']]} | {100 * t['accuracy']:.1f} | "
+                     f"{100 * t['val_accuracy']:.1f} @ {t['best_epoch']} / {t['epochs_run']} | "
+                     f"{100 * t['best_epoch_train_acc']:.1f} | {t['fit_rows']} / {t['val_rows']} / {t['test_rows']} | "
+                     f"{t['train_seconds'] / 60:.1f} min |")
+    return lines + [""]
 
 
 # ------------------------------------------------------------------------------------- intention staging
