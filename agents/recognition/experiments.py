@@ -4,8 +4,9 @@
 HGNN-TEM, ST-GCN, MLP) under one protocol (``ExperimentConfig``): a validation split by subject inside
 each split's training subjects, the same small grid of (width, lr) per model, early stopping on the
 validation accuracy, the chosen setting trained with 3 seeds, the test split evaluated once per run
-at the end. It writes ``docs/recognition/results.json``, ``results.md``, learning curves and the
-confusion matrices. Runs are resumable: a finished run is read back, an interrupted one continues
+at the end; beside the table, the accuracy against training-set size and against visibility, and
+HGNN-MSTF on fewer views. It writes ``docs/recognition/results.json``, ``results.md``, learning curves
+and the confusion matrices. Runs are resumable: a finished run is read back, an interrupted one continues
 from its checkpoint.
 
 ``intention_experiment`` stages scenes for context-dependent intention: the generator cannot place its
@@ -63,6 +64,9 @@ class ExperimentConfig:
     random batches (or, with ``group_by_views``, batches of sequences seen in the same views) for every
     model alike; no data augmentation for any model.
     For the MLP ``width`` sets the hidden layer size (``mlp_per_width`` x width).
+
+    Beside the table: the size curve (``size_curve``), HGNN-MSTF trained on fewer views
+    (``view_ablations``, with the finals) and the test accuracy by visibility (``visibility_table``).
     """
 
     samples: int = 1600
