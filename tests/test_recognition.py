@@ -175,7 +175,7 @@ def test_every_model_maps_inputs_to_class_logits():
 
 
 def test_fast_inference_path_gives_the_training_graph_logits():
-    # inference skips views nobody saw and folds batch norms into the linear maps: same logits
+    # inference folds the batch norms into the linear maps and caches the Laplacians: same logits
     from agents.recognition.models import weighted_mean
 
     torch.manual_seed(0)
@@ -188,7 +188,7 @@ def test_fast_inference_path_gives_the_training_graph_logits():
     mask = (torch.rand(3, 4, 40, 25) > 0.3).float()
     mask[:, 1] = 0.0  # nobody is seen in view 1
     x = x * mask[:, None]
-    with torch.enable_grad():  # the plain path: every view, batch norm as such
+    with torch.enable_grad():  # the plain path: batch norm as such, vertices formed (eq. 14)
         ref = model.fc(torch.cat([weighted_mean(f, n) for f, n in model.branch_vertices(x, mask).values()], 1))
     with torch.inference_mode():
         fast = model(x, mask)

@@ -89,7 +89,7 @@ class ExperimentConfig:
     sizes: tuple[int, ...] = (800, 3200, 12800)
     size_models: tuple[str, ...] = ("hgnn_mstf", "stgcn", "mlp")
     size_max_epochs: int = 25
-    size_patience: int = 5
+    size_patience: int = 0  # 0: the whole cosine schedule, the best validation epoch kept
     # multi-view fusion ablated: HGNN-MSTF at its chosen (width, lr), every seed and protocol, on fewer views
     view_ablations: tuple[str, ...] = ("cameras_only", "skeleton_3d_only")
 
@@ -181,7 +181,8 @@ def size_curve(cfg: ExperimentConfig, out: Path, chosen: dict[str, dict[str, dic
     Each size n is a dataset of its own, 2 n sequences by the same 40 subjects (generator seed
     ``data_seed``), split like the table's (half of the subjects train, every ``val_every``-th of those
     validates); each of ``size_models`` is trained once (seed ``seeds[0]``) at the (width, lr) the table's
-    validation chose, at most ``size_max_epochs`` epochs with patience ``size_patience``, and tested once."""
+    validation chose, ``size_max_epochs`` epochs (early stop after ``size_patience`` without a better
+    validation accuracy; 0: never), keeping the best validation epoch, and tested once."""
     from tqdm import tqdm
 
     from agents.recognition.data import load_dataset, split_rows
@@ -674,8 +675,9 @@ def sizes_markdown(sizes: dict[str, Any]) -> list[str]:
     st = sizes["settings"]
     lines = ["## Accuracy against training-set size", "",
              (f"Cross-subject, one seed, each model at the (width, lr) the table's validation chose; a dataset of "
-              f"2 n sequences per size n (the table's subjects, half of them train), at most {st['size_max_epochs']} "
-              f"epochs with patience {st['size_patience']}, test split evaluated once. Plot: "
+              f"2 n sequences per size n (the table's subjects, half of them train), {st['size_max_epochs']} epochs "
+              + (f"at most, patience {st['size_patience']}" if st["size_patience"] else "(the whole cosine schedule)")
+              + ", the best validation epoch kept, the test split evaluated once. Plot: "
               "`docs/recognition/curves/sizes.png`."), "",
              "| training sequences | model | test acc. (%) | val acc. (%) @ epoch / run | train acc. at that epoch (%) "
              "| fit / val / test rows | training time |",
