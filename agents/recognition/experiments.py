@@ -850,10 +850,12 @@ def intention_markdown(r: dict[str, Any]) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------ shipped checkpoint
-#: the shipped checkpoint: HGNN-MSTF trained on all sequences of the results table's dataset (generator
-#: seed 0, 1600 sequences, 40 subjects), evaluated on a fresh dataset (generator seed 101: new subjects).
-SHIP = {"samples": 1600, "data_seed": 0, "subjects": 40, "eval_samples": 800, "eval_seed": 101, "model": "hgnn_mstf",
-        "epochs": 12, "seed": 0, "width": 16, "batch_size": 32}
+#: the shipped checkpoint: HGNN-MSTF trained on every sequence of a dataset four times the table's
+#: (generator seed 0, 6400 sequences, the table's 40 subjects; the size curve's 3,200 point uses the same
+#: file), the whole 25-epoch schedule at lr 0.05 (the paper's; the table's validation chose 0.05 on one
+#: split and 0.1 on the other), evaluated on a fresh dataset (generator seed 101: new subjects).
+SHIP = {"samples": 6400, "data_seed": 0, "subjects": 40, "eval_samples": 800, "eval_seed": 101, "model": "hgnn_mstf",
+        "epochs": 25, "seed": 0, "width": 16, "lr": 0.05, "batch_size": 32}
 
 
 def ship_checkpoint(out_dir: str | Path = "out/recognition/ship", progress: bool = True,
@@ -874,7 +876,7 @@ def ship_checkpoint(out_dir: str | Path = "out/recognition/ship", progress: bool
     tr = tensor_set(arrays, np.arange(len(arrays["label"])), icfg)
     mcfg = ModelConfig(name=SHIP["model"], in_channels=icfg.in_channels, num_views=icfg.num_views,
                        num_frames=int(arrays["joints3d"].shape[1]), num_classes=len(meta["classes"]), width=SHIP["width"])
-    tcfg = TrainConfig(epochs=SHIP["epochs"], batch_size=SHIP["batch_size"], seed=SHIP["seed"])
+    tcfg = TrainConfig(epochs=SHIP["epochs"], batch_size=SHIP["batch_size"], lr=SHIP["lr"], seed=SHIP["seed"])
     command = "unicve-sim recognise ship  (agents.recognition.experiments.ship_checkpoint)"
     train(tr, None, mcfg, tcfg, out / "run", icfg, list(meta["classes"]), progress=progress,
           meta={"data": str(data), "dataset_seed": SHIP["data_seed"], "dataset_samples": SHIP["samples"],
