@@ -46,8 +46,8 @@ class ModelConfig:
     """Architecture of one recogniser. ``width`` is the channel count of the first layers; the last
     layer has twice as many. The graph models (HGNN, ST-GCN) average the embedded 10 Hz frames in pairs
     (``input_stride``) and ``strides`` pool the time axis after each layer (40 -> 20 -> 10 -> 5 frames):
-    the first layer at 5 Hz costs half of one at 10 Hz, for the same validation accuracy of HGNN-MSTF
-    (docs/recognition/README.md). The MLP reads all frames."""
+    the first layer at 5 Hz costs half of one at 10 Hz, for about the same validation accuracy of
+    HGNN-MSTF (docs/recognition/README.md, "Model"). The MLP reads all frames."""
 
     name: str = "hgnn_mstf"
     in_channels: int = 7
