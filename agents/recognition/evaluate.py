@@ -107,7 +107,8 @@ def inference_time(model: nn.Module, x: torch.Tensor, mask: torch.Tensor, repeat
     torch.set_num_threads(threads)
     try:
         model.eval()
-        return median_time(lambda: model(x, mask), repeats, clock)
+        with torch.inference_mode():  # as at inference: no autograd graph, batch norms folded
+            return median_time(lambda: model(x, mask), repeats, clock)
     finally:
         torch.set_num_threads(old)
 
