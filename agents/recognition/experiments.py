@@ -604,7 +604,7 @@ def results_markdown(result: dict[str, Any]) -> str:
             lines.append(f"- {PROTOCOL_LABELS[p]}, {MODEL_LABELS[m]}: {per}; fit/val/test rows {r['fit_rows']}/"
                          f"{r['val_rows']}/{r['test_rows']}, train acc. {100 * r['best_epoch_train_acc_mean']:.1f}, "
                          f"{r['train_seconds_mean']:.0f} s a run")
-    lines += ["", "Validation accuracy of every grid point (seed " f"{cfg['seeds'][0]}):", ""]
+    lines += ["", f"Validation accuracy of every grid point (seed {cfg['seeds'][0]}):", ""]
     for p in protos:
         for m in cfg["models"]:
             g = result["table"][p][m]["chosen"]["grid"]
@@ -657,10 +657,10 @@ def visibility_markdown(vis: dict[str, Any], models: list[str]) -> list[str]:
     for p, v in vis["protocols"].items():
         c = v["composition"]
         k = sorted(c["cameras_seeing"])
-        lines += [f"{PROTOCOL_LABELS[p]}: mean visibility {c['mean_visibility']:.2f}; test sequences seen by "
-                  f"{' / '.join(k)} of the three cameras: {' / '.join(str(c['cameras_seeing'][i]) for i in k)}; a "
-                  f"camera that sees the pedestrian observes {100 * c['within_seen_camera_visibility']:.0f} % of the "
-                  "(frame, joint) entries.", "",
+        lines += [(f"{PROTOCOL_LABELS[p]}: mean visibility {c['mean_visibility']:.2f}; test sequences seen by "
+                   f"{' / '.join(k)} of the three cameras: {' / '.join(str(c['cameras_seeing'][i]) for i in k)}; a "
+                   f"camera that sees the pedestrian observes {100 * c['within_seen_camera_visibility']:.0f} % of "
+                   "the (frame, joint) entries."), "",
                   "| model | " + " | ".join(f"{lo:.2f}-{hi:.2f} (n = {n})" for lo, hi, n in
                                            zip(v["edges"][:-1], v["edges"][1:], v["counts"])) + " |",
                   "|---|" + "---|" * len(v["counts"])]
@@ -679,8 +679,8 @@ def sizes_markdown(sizes: dict[str, Any]) -> list[str]:
               + (f"at most, patience {st['size_patience']}" if st["size_patience"] else "(the whole cosine schedule)")
               + ", the best validation epoch kept, the test split evaluated once. Plot: "
               "`docs/recognition/curves/sizes.png`."), "",
-             "| training sequences | model | test acc. (%) | val acc. (%) @ epoch / run | train acc. at that epoch (%) "
-             "| fit / val / test rows | training time |",
+             ("| training sequences | model | test acc. (%) | val acc. (%) @ epoch / run | train acc. at that epoch "
+              "(%) | fit / val / test rows | training time |"),
              "|---|---|---|---|---|---|---|"]
     for t in sizes["table"]:
         lines.append(f"| {t['size']:,} | {MODEL_LABELS[t['model']]} | {100 * t['accuracy']:.1f} | "
