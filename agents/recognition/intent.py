@@ -184,7 +184,8 @@ class PedestrianIntent:
         if single:
             j3, views2d, visible = j3[None], np.asarray(views2d)[None], np.asarray(visible)[None]
         x, m = (torch.from_numpy(a) for a in build_inputs(j3, views2d, visible, self.input_config))
-        # pedestrians seen by the same cameras run as one batch: the recogniser skips the views nobody saw
+        # pedestrians seen by the same cameras run as one batch: the traced graphs are kept per batch shape
+        # and per-view counts, so pattern-uniform batches keep their number small
         seen = (m.amax(dim=(2, 3)) > 0).numpy()
         out = np.zeros((len(m), len(self.classes)))
         for pattern in np.unique(seen, axis=0):

@@ -198,6 +198,17 @@ class InputNorm(nn.Module):
         y = self.norm(x.permute(0, 2, 4, 1, 3).reshape(b, p * v * c, t))
         return y.reshape(b, p, v, c, t).permute(0, 1, 4, 2, 3)
 
+    def one_view(self, x: torch.Tensor, view: int) -> torch.Tensor:
+        """Norm of sequences ``x`` (n, C, T, V) seen in ``view``, over them only -> (n, V, C, T).
+
+        In training the view's running statistics are updated from these sequences; the other views'
+        stay as they are."""
+        n, c, t, v = x.shape
+        bn, ch = self.norm, slice(view * v * c, (view + 1) * v * c)  # a view of the buffers: updated in place
+        y = F.batch_norm(x.permute(0, 3, 1, 2).reshape(n, v * c, t), bn.running_mean[ch], bn.running_var[ch],
+                         bn.weight[ch], bn.bias[ch], self.training, bn.momentum, bn.eps)
+        return y.reshape(n, v, c, t)
+
 
 class ViewEmbedding(nn.Module):
     """Input norm, a per-view linear map of the channels to ``out`` (2D and 3D channels differ), plus a
@@ -220,15 +231,10 @@ class ViewEmbedding(nn.Module):
 
         The input norm of a view normalises over that view's pairs only (its running statistics are
         updated from them in training; a view not seen keeps its statistics)."""
-        _, c, _, t, v = x.shape
-        bn = self.norm.norm
         out = []
         for view, start, stop in rows.groups:
-            y = x[rows.sample[start:stop], :, view].permute(0, 3, 1, 2).reshape(stop - start, v * c, t)
-            ch = slice(view * v * c, (view + 1) * v * c)  # a view of the buffers: updated in place
-            y = F.batch_norm(y, bn.running_mean[ch], bn.running_var[ch], bn.weight[ch], bn.bias[ch],
-                             self.training, bn.momentum, bn.eps)
-            y = torch.einsum("nvct,co->otnv", y.reshape(stop - start, v, c, t), self.weight[view])
+            y = self.norm.one_view(x[rows.sample[start:stop], :, view], view)
+            y = torch.einsum("nvct,co->otnv", y, self.weight[view])
             out.append(y + self.joint_code[view].T[:, None, None, :])
         return F.relu(out[0] if len(out) == 1 else torch.cat(out, dim=2))
 
