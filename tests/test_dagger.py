@@ -216,3 +216,43 @@ def test_datasets_with_other_columns_do_not_mix(tmp_path):
             tmp_path / "b", progress=False)
     with pytest.raises(DatasetError, match="pedestrian_intent"):
         load_dataset([tmp_path / "a", tmp_path / "b"])
+
+
+class OtherShortDrive(ShortDrive):
+    """Another task on the same town (its episodes are the other-task data of a ShortDrive run)."""
+
+    name = "dagger_other_short_drive"
+
+    @classmethod
+    def default_config(cls, **options):
+        return super().default_config(**{"end_s": 30.0, **options})
+
+
+tasks.register(OtherShortDrive.name, __name__, "OtherShortDrive")
+
+
+def test_other_task_data_is_cloned_beside_the_task_and_charged(tmp_path):
+    from agents.data.store import load_dataset
+    from agents.scripts import dagger
+
+    other = tmp_path / "other"
+    collect(CollectConfig(OtherShortDrive.name, episodes=1, seed=4000, intention="ground_truth"), other,
+            progress=False)
+    n_other = json.loads((other / "manifest.json").read_text())["transitions"]
+    out = tmp_path / "out"
+    argv = ["--task", ShortDrive.name, "--out", str(out), "--iterations", "0", "--expert-episodes", "1",
+            "--bc-steps", "20", "--val-episodes", "1", "--test-episodes", "1", "--intention-obs", "ground_truth",
+            "--other-task-data", str(other)]
+    assert dagger.main(argv) == 0
+    res = json.loads((out / "results.json").read_text())
+    own = json.loads((out / "data" / f"{ShortDrive.name}-noisy" / "manifest.json").read_text())["transitions"]
+    assert res["other_task_frames"] == {OtherShortDrive.name: n_other}
+    assert res["expert_frames"] == own + n_other == res["curves"][0][0]["frames"]
+    clone = load_dataset(res["curves"][0][0]["bc_data"][0])  # the completed episodes of both tasks
+    assert clone.manifests[0]["subset_of"] == [str(out / "data" / f"{ShortDrive.name}-noisy"), str(other)]
+    assert len(clone.transitions) == res["expert_frames_cloned"] == own + n_other  # both episodes completed
+    assert f"{n_other} are other tasks' expert episodes ({OtherShortDrive.name} {n_other})" in dagger.markdown(res)
+    # the task's own episodes given as other-task data are refused, naming the set
+    cfg = dagger.DaggerConfig(task=OtherShortDrive.name, iterations=0, other_task_data=(str(other),))
+    with pytest.raises(ValueError, match="other-task data .*other"):
+        dagger.check_seeds(cfg, [str(other)])

@@ -73,6 +73,9 @@ class DaggerConfig:
     seeds: int = 1
     expert_episodes: int = 16
     expert_data: tuple[str, ...] = ()
+    # expert datasets of other tasks (the scenario tasks), cloned beside the task's own: a bus_route
+    # episode holds one pickup, one crosswalk and one overtake, a scenario episode is ~400 frames of one
+    other_task_data: tuple[str, ...] = ()
     val_episodes: int = 5
     test_episodes: int = 10
     test_bc: bool = False  # also drive iteration 0's clone on the test seeds (the BC baseline, same seeds)
@@ -164,6 +167,7 @@ class DaggerConfig:
     def from_dict(cls, d: dict[str, Any]) -> DaggerConfig:
         d = {k: v for k, v in d.items() if k in {f.name for f in fields(cls)}}
         d["expert_data"] = tuple(d.get("expert_data", ()))
+        d["other_task_data"] = tuple(d.get("other_task_data", ()))
         d.setdefault("stall_s", None)  # runs from before the collection stall rule had none
         d.setdefault("teacher", "expert")
         d.setdefault("bus_stop_obs", False)  # runs from before the bus_stop_ahead observation
@@ -179,19 +183,36 @@ class DaggerConfig:
 
 # -- data ----------------------------------------------------------------------------------------------------
 def expert_data(cfg: DaggerConfig, out: Path) -> tuple[list[str], str, int, int]:
-    """(expert dirs, the completed-episodes clone set, frames recorded, frames cloned) of iteration 0."""
+    """(expert dirs, the completed-episodes clone set, frames recorded, frames cloned) of iteration 0; the
+    dirs hold the task's own sets, then ``other_task_data``'s."""
     dirs = [str(Path(d)) for d in cfg.expert_data] or collect_expert(cfg.task, out, cfg.expert_episodes,
                                                                      intention=cfg.intention_obs)
+    dirs += [str(Path(d)) for d in cfg.other_task_data]
     recorded = sum(json.loads((Path(d) / "manifest.json").read_text())["transitions"] for d in dirs)
     clone, _, kept = expert_subset(cfg.task, out, dirs, 1.0)
     return dirs, clone, recorded, kept
 
 
+def other_task_frames(cfg: DaggerConfig) -> dict[str, int]:
+    """Frames recorded per task in ``other_task_data`` (a part of the expert frames)."""
+    out: dict[str, int] = {}
+    for d in cfg.other_task_data:
+        m = json.loads((Path(d) / "manifest.json").read_text())
+        out[m["task"]] = out.get(m["task"], 0) + int(m["transitions"])
+    return out
+
+
 def check_seeds(cfg: DaggerConfig, dirs: list[str]) -> None:
-    """No DAgger episode reuses an expert, validation or test seed (a given --expert-data could hold any)."""
+    """No DAgger episode reuses an expert, validation or test seed (a given --expert-data could hold any);
+    ``other_task_data`` holds only other tasks' episodes (their seeds are other episodes)."""
     taken: dict[int, str] = {}
+    others = {str(Path(d)) for d in cfg.other_task_data}
     for d in dirs:
         m = json.loads((Path(d) / "manifest.json").read_text())
+        if d in others:
+            if m["task"] == cfg.task:
+                raise ValueError(f"other-task data {d} is of the task itself ({cfg.task!r}): give it as expert data")
+            continue
         if m["task"] != cfg.task:
             raise ValueError(f"expert data {d} is of task {m['task']!r}, not {cfg.task!r}")
         taken.update({int(s): f"expert data {d}" for s in m["episode_seeds"]})
@@ -334,7 +355,8 @@ def run(cfg: DaggerConfig, out: Path, command: str = "") -> dict[str, Any]:
         evals = {name: f.result() for name, f in tests.items()}
     summary = [test_summary(algo, evals, curves) for algo in ("dagger", "bc") if f"{algo}_seed0" in evals]
     return {"task": cfg.task, "command": command, "config": cfg.to_dict(), "expert_data": dirs,
-            "expert_frames": expert_frames, "expert_frames_cloned": cloned, "test_seeds": cfg.test_seeds(),
+            "expert_frames": expert_frames, "expert_frames_cloned": cloned,
+            "other_task_frames": other_task_frames(cfg), "test_seeds": cfg.test_seeds(),
             "validation_seeds": cfg.validation_seeds(), "iterations": iteration_summary(curves), "curves": curves,
             "summary": summary, "evaluations": evals, "wall_s": time.perf_counter() - t0}
 
@@ -381,10 +403,19 @@ def _f(r: dict[str, Any], k: str, scale: float = 1.0, digits: int = 1) -> str:
     return f"{v:.{digits}f} ({s:.{digits}f})" if r["seeds"] > 1 else f"{v:.{digits}f}"
 
 
+def _other_tasks(res: dict[str, Any]) -> str:
+    other = res.get("other_task_frames") or {}
+    if not other:
+        return ""
+    parts = ", ".join(f"{t} {n}" for t, n in sorted(other.items()))
+    return f" Of the recorded frames, {sum(other.values())} are other tasks' expert episodes ({parts})."
+
+
 def markdown(res: dict[str, Any]) -> str:
     cfg = res["config"]
     intro = (f"Iteration 0 clones the expert: {res['expert_frames']} expert frames recorded, "
-             f"{res['expert_frames_cloned']} of them in episodes the expert completed (what BC clones). Each later "
+             f"{res['expert_frames_cloned']} of them in episodes the expert completed (what BC clones)."
+             f"{_other_tasks(res)} Each later "
              f"iteration drives {cfg['episodes_per_iter']} episode(s) with the previous policy executing and the "
              f"expert labelling every step (the expert executes a {cfg['beta_hold']}-step chunk with probability "
              f"beta), then retrains BC ({cfg['bc_steps']} steps, from scratch) on everything so far. Env frames: "
@@ -475,6 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expert-episodes", type=int, default=d.expert_episodes,
                    help="expert episodes recorded for iteration 0 (without --expert-data)")
     p.add_argument("--expert-data", nargs="*", default=[], help="recorded expert datasets to use instead")
+    p.add_argument("--other-task-data", nargs="*", default=[],
+                   help="recorded expert datasets of other tasks (e.g. the scenario tasks), cloned beside the "
+                        "task's own in every iteration")
     p.add_argument("--val-episodes", type=int, default=d.val_episodes, help="validation seeds per iteration")
     p.add_argument("--test-episodes", type=int, default=d.test_episodes, help="held-out test episodes, final policy")
     p.add_argument("--test-bc", action="store_true", help="drive iteration 0's clone on the test seeds too")
@@ -515,6 +549,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = DaggerConfig(task=a.task, iterations=a.iterations, episodes_per_iter=a.episodes_per_iter,
                            beta0=a.beta0, beta_decay=a.beta_decay, beta_hold=a.beta_hold, bc_steps=a.bc_steps,
                            seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
+                           other_task_data=tuple(a.other_task_data),
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
