@@ -7,9 +7,12 @@ say; so the rows cover what a training run of that length sees, not a chosen str
 * ``dm_env``: ``tasks.load`` stepped directly (no reward, no torchrl), configured as the RL environment
   configures it (interaction profiles off): the bar for the wrapper; the row with the profiles on (what
   ``unicve-sim run`` steps) is beside it;
-* ``torchrl, reward w/o reference``: ``UnicveEnv.rollout`` with the unified reward minus r_l: the
-  wrapper's own cost against ``dm_env`` (target <= 10 %); both rows reset once before their timing starts
-  and time the resets of the episodes that end inside it;
+* ``torchrl, reward w/o reference``: ``UnicveEnv.rollout`` with the unified reward minus r_l; both rows
+  reset once before their timing starts and time the resets of the episodes that end inside it;
+* ``paired``: the wrapper's own cost against ``dm_env`` (target <= 10 %), measured with the two side by
+  side in one process on the same seed and driver, taking turns every ``--chunk`` frames
+  (``step_and_maybe_reset``, what the rollout and the collectors call), so that the machine's drift falls
+  on both alike; the two rows above are timed apart, and their ratio drifts by more than the 10 %;
 * ``torchrl, full reward``: with r_l's expert reference planner (its cost, separately);
 * ``Collector, 1 env`` and ``Collector, ParallelEnv(2)``: frames/s into a torchrl ``Collector`` (target:
   the pair >= 1.7x one env on two cores); the same with the BEV on. ``ParallelEnv(2)`` is
@@ -32,6 +35,8 @@ import argparse
 import os
 import time
 from typing import Any
+
+import numpy as np
 
 from bench.harness import machine_info, markdown_table, single_thread_env, target
 
@@ -70,6 +75,48 @@ def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], r
     episodes = int(td["next", "done"].sum())
     env.close()
     return {"frames": int(td.shape[0]), "wall_s": dt, "frames_per_s": td.shape[0] / dt, "episodes_ended": episodes}
+
+
+def _paired_overhead(task: str, frames: int, seed: int, chunk: int) -> dict[str, Any]:
+    """The dm_env and the torchrl environment (reward minus r_l) stepped in turns, ``chunk`` frames each,
+    from the same seeded reset with the same driver; each one's own wall time summed."""
+    import tasks
+    from agents.drivers import make_driver
+    from agents.rl.envs import ObservationDriverPolicy, make_env
+    from agents.rl.reward import RewardConfig
+
+    dm = tasks.load(task, seed=seed, record_profiles=False)
+    drv = make_driver("pure_pursuit")
+    ts = dm.reset(seed=seed)
+    drv.reset(dm)
+    env = make_env(task, seed=seed, reward=RewardConfig().without("r_l"))
+    policy = ObservationDriverPolicy("pure_pursuit", 1)
+    env.set_seed(seed)
+    td = env.reset()
+    t_dm = t_rl = 0.0
+    done = 0
+    chunks_dm, chunks_rl = [], []
+    while done < frames:
+        n = min(chunk, frames - done)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            ts = dm.step(drv.act(ts))
+            if ts.last():
+                ts = dm.reset()
+                drv.reset(dm)
+        t1 = time.perf_counter()
+        for _ in range(n):
+            _, td = env.step_and_maybe_reset(policy(td))
+        t2 = time.perf_counter()
+        t_dm, t_rl, done = t_dm + (t1 - t0), t_rl + (t2 - t1), done + n
+        chunks_dm.append(t1 - t0)
+        chunks_rl.append(t2 - t1)
+    dm.close()
+    env.close()
+    ratio = np.array(chunks_rl) / np.array(chunks_dm)
+    return {"frames": frames, "chunk": chunk, "dm_env_frames_per_s": frames / t_dm,
+            "torchrl_frames_per_s": frames / t_rl, "overhead_fraction": t_rl / t_dm - 1.0,
+            "chunk_overhead_quartiles": [float(q) - 1.0 for q in np.percentile(ratio, [25, 50, 75])]}
 
 
 def _collector_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], workers: int,
@@ -159,11 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode of every row")
     ap.add_argument("--rounds", type=int, default=2,
                     help="rounds of the rows the targets compare, interleaved (row A, row B, ..., A, B, ...)")
+    ap.add_argument("--chunk", type=int, default=50, help="frames per turn of the paired wrapper measurement")
     ap.add_argument("--quick", action="store_true", help="a seconds-long smoke run (200 frames a row)")
     a = ap.parse_args(argv)
     frames = 200 if a.quick else a.frames
     if frames < 1:
         ap.error(f"--frames must be >= 1, got {frames}")
+    if a.chunk < 1:
+        ap.error(f"--chunk must be >= 1, got {a.chunk}")
     if a.rounds < 1:
         ap.error(f"--rounds must be >= 1, got {a.rounds}")
     if a.quick:
@@ -191,28 +241,36 @@ def main(argv: list[str] | None = None) -> int:
         "Collector, 1 env, BEV": lambda: _collector_rate(a.task, f, sd, bev, 1),
         "Collector, ParallelEnv(2), BEV": lambda: _collector_rate(a.task, f, sd, bev, 2),
     }, 1 if a.quick else max(1, a.rounds // 2))
+    paired = _paired_overhead(a.task, a.rounds * f, sd, a.chunk)
     by = {r["row"]: r["frames_per_s"] for r in rows}
-    overhead = by["dm_env (no torchrl, no reward)"] / by["torchrl rollout, reward w/o reference"] - 1.0
+    overhead = paired["overhead_fraction"]
+    apart = by["dm_env (no torchrl, no reward)"] / by["torchrl rollout, reward w/o reference"] - 1.0
     speedup = by["Collector, ParallelEnv(2)"] / by["Collector, 1 env"]
     speedup_bev = by["Collector, ParallelEnv(2), BEV"] / by["Collector, 1 env, BEV"]
     speedup_env = by["Collector, ParallelEnv(2), driver in the envs"] / by["Collector, 1 env, driver in the env"]
     speedup_async = by["MultiAsyncCollector, 2 workers, driver in the envs"] / by["Collector, 1 env, driver in the env"]
     profiles_ms = 1e3 * (1 / by["dm_env, interaction profiles on"] - 1 / by["dm_env (no torchrl, no reward)"])
     reference_ms = 1e3 * (1 / by["torchrl rollout, full reward"] - 1 / by["torchrl rollout, reward w/o reference"])
-    targets = [target("torchrl wrapper + reward over dm_env (fraction)", overhead, "<=", 0.10),
+    targets = [target("torchrl wrapper + reward over dm_env, paired (fraction)", overhead, "<=", 0.10),
                target("ParallelEnv(2) over one env, state, driver in the parent (x)", speedup, ">=", 1.7),
                target("ParallelEnv(2) over one env, state, driver in the envs (x)", speedup_env, ">=", 1.7),
                target("two envs in MultiAsyncCollector over one env, state (x)", speedup_async, ">=", 1.7),
                target("ParallelEnv(2) over one env, BEV (x)", speedup_bev, ">=", 1.7)]
     out = {"machine": machine_info(), "task": a.task, "frames": frames, "seed": a.seed,
            "rounds": a.rounds, "load_average": list(os.getloadavg()), "rows": rows,
-           "derived": {"wrapper_overhead_fraction": overhead, "parallel_speedup_state": speedup,
+           "paired": paired,
+           "derived": {"wrapper_overhead_fraction": overhead, "wrapper_overhead_fraction_rows_apart": apart,
+                       "parallel_speedup_state": speedup,
                        "parallel_speedup_state_driver_in_envs": speedup_env,
                        "async_speedup_state": speedup_async,
                        "parallel_speedup_bev": speedup_bev, "reference_planner_ms_per_frame": reference_ms,
                        "interaction_profiles_ms_per_frame": profiles_ms},
            "targets": targets}
     print(markdown_table(rows, ["row", "frames", "frames_per_s", "wall_s", "rounds_frames_per_s"]))
+    print(f"paired ({paired['frames']} frames, turns of {paired['chunk']}): dm_env "
+          f"{paired['dm_env_frames_per_s']:.1f} frames/s, torchrl {paired['torchrl_frames_per_s']:.1f}; overhead "
+          f"{100 * overhead:.1f} % (per-turn quartiles "
+          f"{', '.join(f'{100 * q:.1f}' for q in paired['chunk_overhead_quartiles'])} %); rows apart {100 * apart:.1f} %")
     print(markdown_table(targets, ["target", "measured", "bar", "met"]))
     if a.json:
         atomic_write_json(a.json, out)

@@ -198,11 +198,11 @@ class UnicveEnv(EnvBase):
         r = self.episode.step(action)
         out = self._observation(r.timestep)
         # one tensor for the terms and the reward, one for the flags, each entry a (1,) view of them
-        # (two tensor constructions a step instead of eight)
-        terms = torch.tensor([r.terms[t] for t in _REWARD_ENTRIES], dtype=torch.float32)
+        # (two tensor constructions a step instead of eight; from_numpy costs half of torch.tensor)
+        terms = torch.from_numpy(np.array([r.terms[t] for t in _REWARD_ENTRIES], np.float32))
         out["reward_terms"] = {t: terms[i:i + 1] for i, t in enumerate(TERM_NAMES)}
         out["reward"] = terms[-1:]
-        flags = torch.tensor([r.terminated, r.truncated, r.terminated or r.truncated])
+        flags = torch.from_numpy(np.array([r.terminated, r.truncated, r.terminated or r.truncated]))
         out["terminated"], out["truncated"], out["done"] = flags[0:1], flags[1:2], flags[2:3]
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
@@ -268,6 +268,12 @@ class ObservationDriverPolicy:
         # the entries as (n, ...) arrays: a reshape of each, not of the tensordict (which costs as much as
         # the driver itself)
         bd = tensordict.batch_dims
+        if bd == 0:  # one environment, not batched: the entries are its observations as they are
+            if tensordict.get("is_init", None) is not None and bool(tensordict.get("is_init")):
+                self.drivers[0].reset(None)
+            obs = {k: tensordict.get(k).numpy() for k in self.keys}
+            tensordict.set("action", torch.from_numpy(observation_driver_action(self.drivers[0], obs)))
+            return tensordict
         obs_all = {}
         for k in self.keys:
             v = tensordict.get(k)

@@ -199,10 +199,10 @@ class UnifiedReward:
         near = np.abs(intent.d) <= cfg.intention_range_m
         leave = self._pickup_lines(intent.s)
         passed_rear = near & (self._prev_rear < leave) & (rear >= leave)
-        p["passed_hailer"] = -cfg.passed_hailer * float(np.sum(intent.p_pickup[passed_rear]))
+        p["passed_hailer"] = -cfg.passed_hailer * float(intent.p_pickup[passed_rear].sum())
         line = intent.s - cfg.yield_margin_m
         passed_front = near & (self._prev_front < line) & (front >= line)
-        p["passed_yield_request"] = -cfg.passed_yield_request * float(np.sum(intent.p_yield[passed_front]))
+        p["passed_yield_request"] = -cfg.passed_yield_request * float(intent.p_yield[passed_front].sum())
         p["unneeded_stop"] = -cfg.unneeded_stop * new[InfractionType.UNNEEDED_STOP]
         self._intent = self.intention.estimate(env)
 
