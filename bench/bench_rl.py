@@ -50,14 +50,21 @@ def _dm_env_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], **
     ts = env.reset(seed=seed)
     drv.reset(env)
     t0 = time.perf_counter()
+    _drive_dm_env(env, drv, ts, frames)
+    dt = time.perf_counter() - t0
+    env.close()
+    return {"frames": frames, "wall_s": dt, "frames_per_s": frames / dt}
+
+
+def _drive_dm_env(env, drv, ts, frames: int):
+    """``frames`` steps of ``drv`` on the dm_env from timestep ``ts``, a new episode wherever one ends;
+    the last timestep."""
     for _ in range(frames):
         ts = env.step(drv.act(ts))
         if ts.last():
             ts = env.reset()
             drv.reset(env)
-    dt = time.perf_counter() - t0
-    env.close()
-    return {"frames": frames, "wall_s": dt, "frames_per_s": frames / dt}
+    return ts
 
 
 def _rollout_rate(task: str, frames: int, seed: int, sensors: tuple[str, ...], reference: bool) -> dict[str, Any]:
@@ -99,11 +106,7 @@ def _paired_overhead(task: str, frames: int, seed: int, chunk: int) -> dict[str,
     while done < frames:
         n = min(chunk, frames - done)
         t0 = time.perf_counter()
-        for _ in range(n):
-            ts = dm.step(drv.act(ts))
-            if ts.last():
-                ts = dm.reset()
-                drv.reset(dm)
+        ts = _drive_dm_env(dm, drv, ts, n)
         t1 = time.perf_counter()
         for _ in range(n):
             _, td = env.step_and_maybe_reset(policy(td))
