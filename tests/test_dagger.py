@@ -104,7 +104,7 @@ def test_cli_exposes_executor(tmp_path, capsys):
                                           ({"iterations": -1}, "iterations"), ({"val_episodes": 6}, "val_episodes"),
                                           ({"task": "no_such_task"}, "no_such_task"), ({"seeds": 0}, "seeds"),
                                           ({"intention_obs": "psychic"}, "psychic"), ({"stall_s": -1.0}, "stall_s"),
-                                          ({"teacher": "oracle"}, "oracle")])
+                                          ({"teacher": "oracle"}, "oracle"), ({"test_pick": "luckiest"}, "luckiest")])
 def test_bad_dagger_config_names_the_value(kwargs, name):
     from agents.scripts.dagger import DaggerConfig
 
@@ -256,3 +256,23 @@ def test_other_task_data_is_cloned_beside_the_task_and_charged(tmp_path):
     cfg = dagger.DaggerConfig(task=OtherShortDrive.name, iterations=0, other_task_data=(str(other),))
     with pytest.raises(ValueError, match="other-task data .*other"):
         dagger.check_seeds(cfg, [str(other)])
+
+
+def test_test_pick_chooses_by_validation_alone():
+    from agents.scripts.dagger import DaggerConfig, picked, test_summary
+
+    def row(it, ds, frames):
+        return {"iteration": it, "frames": frames, "validation": {"driving_score": ds},
+                "wall_s": {"collect": 1.0, "train": 1.0, "validate": 1.0}}
+
+    seed0 = [row(0, 30.0, 100), row(1, 70.0, 150), row(2, 50.0, 200)]
+    seed1 = [row(0, 40.0, 100), row(1, 40.0, 150), row(2, 20.0, 200)]  # a tie: the earlier iteration
+    last, best = DaggerConfig(test_pick="last"), DaggerConfig(test_pick="best_validation")
+    assert picked(last, seed0)["iteration"] == 2 and picked(best, seed0)["iteration"] == 1
+    assert picked(best, seed1)["iteration"] == 0
+    test = [{"route_completion": 50.0, "driving_score": 40.0, "extended_driving_score": 30.0, "collisions": 0,
+             "completed": False}]
+    summary = test_summary(best, "dagger", {"dagger_seed0": test, "dagger_seed1": test}, [seed0, seed1])
+    assert summary["iterations"] == [1, 0] and summary["env_frames"] == 125.0  # the picked policies' own
+    assert summary["run_env_frames"] == 200.0  # what the run spent to choose them
+    assert summary["wall_s_mean"] == 4.5  # iterations up to the picked one: 6 and 3 s

@@ -53,7 +53,9 @@ CONFIG_FILE = "dagger_config.json"
 #: steps of train()'s own end-of-run check (see DaggerConfig.bc_config)
 TRAIN_CHECK_STEPS = 1
 #: what a rerun may change without invalidating finished iterations
-EXTENDABLE = ("iterations", "test_episodes", "test_bc", "workers")
+EXTENDABLE = ("iterations", "test_episodes", "test_bc", "workers", "test_pick")
+#: which iteration of each training seed the test drives: the last, or the one whose validation DS is highest
+TEST_PICKS = ("last", "best_validation")
 METRICS = ("route_completion", "driving_score", "extended_driving_score", "collisions", "completed")
 
 
@@ -79,6 +81,7 @@ class DaggerConfig:
     val_episodes: int = 5
     test_episodes: int = 10
     test_bc: bool = False  # also drive iteration 0's clone on the test seeds (the BC baseline, same seeds)
+    test_pick: str = "last"  # TEST_PICKS: the test drives each seed's last iteration or its best-validated one
     max_episode_steps: int | None = 4000
     workers: int = 1  # training seeds run at once
     intention_obs: str | None = None  # the policies read pedestrian_intent from this source (recorded with it)
@@ -109,6 +112,8 @@ class DaggerConfig:
         if self.val_episodes > len(VALIDATION_SEEDS):
             raise ValueError(f"DaggerConfig.val_episodes must be <= {len(VALIDATION_SEEDS)} (the validation "
                              f"seeds), got {self.val_episodes!r}")
+        if self.test_pick not in TEST_PICKS:
+            raise ValueError(f"DaggerConfig.test_pick must be one of {TEST_PICKS}, got {self.test_pick!r}")
         from agents.data.collect import check_driver_spec
 
         check_driver_spec(self.teacher, "DaggerConfig.teacher")
@@ -346,19 +351,27 @@ def run(cfg: DaggerConfig, out: Path, command: str = "") -> dict[str, Any]:
             curves = [c.result() for c in chains]
         finally:  # never wait here for a seed's thread: on SIGTERM the pool must end its workers first
             seeds.shutdown(wait=False, cancel_futures=True)
-        finals = {f"dagger_seed{s}": rows[-1] for s, rows in enumerate(curves)}
+        finals = {f"dagger_seed{s}": picked(cfg, rows) for s, rows in enumerate(curves)}
         if cfg.test_bc:
             finals.update({f"bc_seed{s}": rows[0] for s, rows in enumerate(curves)})
         tests = {name: submit(evaluate_policy, f"policy:{r['policy']}", cfg.task, cfg.test_seeds(),
                               out / f"seed{r['seed']}" / f"test_eval_iter{r['iteration']}.json")
                  for name, r in finals.items()}
         evals = {name: f.result() for name, f in tests.items()}
-    summary = [test_summary(algo, evals, curves) for algo in ("dagger", "bc") if f"{algo}_seed0" in evals]
+    summary = [test_summary(cfg, algo, evals, curves) for algo in ("dagger", "bc") if f"{algo}_seed0" in evals]
     return {"task": cfg.task, "command": command, "config": cfg.to_dict(), "expert_data": dirs,
             "expert_frames": expert_frames, "expert_frames_cloned": cloned,
             "other_task_frames": other_task_frames(cfg), "test_seeds": cfg.test_seeds(),
             "validation_seeds": cfg.validation_seeds(), "iterations": iteration_summary(curves), "curves": curves,
             "summary": summary, "evaluations": evals, "wall_s": time.perf_counter() - t0}
+
+
+def picked(cfg: DaggerConfig, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The iteration of one training seed that the test drives (``cfg.test_pick``); the validation
+    seeds alone choose it, the earliest of equal validation DS."""
+    if cfg.test_pick == "last":
+        return rows[-1]
+    return max(rows, key=lambda r: (r["validation"]["driving_score"], -r["iteration"]))
 
 
 def iteration_summary(curves: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -380,16 +393,20 @@ def iteration_summary(curves: list[list[dict[str, Any]]]) -> list[dict[str, Any]
     return out
 
 
-def test_summary(algo: str, evals: dict[str, list[dict]], curves: list[list[dict[str, Any]]]) -> dict[str, Any]:
+def test_summary(cfg: DaggerConfig, algo: str, evals: dict[str, list[dict]],
+                 curves: list[list[dict[str, Any]]]) -> dict[str, Any]:
     """One test-table row: mean over training seeds of each seed's test mean, and the std over seeds."""
     names = sorted(n for n in evals if n.startswith(f"{algo}_seed"))
     per_seed = [{k: _mean_std(evals[n], k)[0] for k in METRICS} for n in names]
     row: dict[str, Any] = {"algo": algo, "seeds": len(names)}
     for k in METRICS:
         row[k], row[f"{k}_std_over_seeds"] = _mean_std(per_seed, k)
-    final = [c[-1] if algo == "dagger" else c[0] for c in curves]
+    final = [picked(cfg, c) if algo == "dagger" else c[0] for c in curves]
     row["iteration"] = final[0]["iteration"]
+    row["iterations"] = [r["iteration"] for r in final]
     row["env_frames"] = float(np.mean([r["frames"] for r in final]))
+    # choosing by validation needs every iteration run: the run's frames, whatever it picked
+    row["run_env_frames"] = float(np.mean([c[-1]["frames"] for c in curves]))
     row["updates_mean"] = 0.0  # BC: gradient steps, not RL updates (as in the learning comparison's table)
     # the run's wall time up to that policy: collection, training and validation of every iteration so far
     row["wall_s_mean"] = float(np.mean([sum(sum(r["wall_s"].values()) for r in c[: f["iteration"] + 1])
@@ -409,6 +426,14 @@ def _other_tasks(res: dict[str, Any]) -> str:
         return ""
     parts = ", ".join(f"{t} {n}" for t, n in sorted(other.items()))
     return f" Of the recorded frames, {sum(other.values())} are other tasks' expert episodes ({parts})."
+
+
+def _iterations(r: dict[str, Any]) -> str:
+    its = r.get("iterations", [r["iteration"]])
+    if len(set(its)) == 1:
+        return f"iteration {its[0]}"
+    return (f"iterations {' / '.join(map(str, its))} of the training seeds, the run "
+            f"{r.get('run_env_frames', r['env_frames']):.0f} frames; their own")
 
 
 def markdown(res: dict[str, Any]) -> str:
@@ -436,10 +461,12 @@ def markdown(res: dict[str, Any]) -> str:
                      f"{_f(r, 'route_completion')} | {_f(r, 'driving_score')} | {_f(r, 'completed', 100, 0)} % | "
                      f"{crc} | {share} |")
     seeds = res["test_seeds"]
-    test = (f"Test: {len(seeds)} held-out seeds ({seeds[0]}..{seeds[-1]}), driven once by the final policy "
+    pick = ("the final policy" if cfg.get("test_pick", "last") == "last" else
+            "each training seed's iteration with the highest validation DS (the validation seeds chose it)")
+    test = (f"Test: {len(seeds)} held-out seeds ({seeds[0]}..{seeds[-1]}), driven once by {pick} "
             f"(mean over training seeds, std over seeds), in the columns of the learning comparison's table.")
     lines += ["", test, "", *TEST_TABLE_HEADER]
-    lines += [test_table_row(f"{r['algo']} (iteration {r['iteration']}, {r['env_frames']:.0f} frames)", r)
+    lines += [test_table_row(f"{r['algo']} ({_iterations(r)}, {r['env_frames']:.0f} frames)", r)
               for r in res["summary"]]
     return "\n".join(lines) + "\n"
 
@@ -512,6 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-episodes", type=int, default=d.val_episodes, help="validation seeds per iteration")
     p.add_argument("--test-episodes", type=int, default=d.test_episodes, help="held-out test episodes, final policy")
     p.add_argument("--test-bc", action="store_true", help="drive iteration 0's clone on the test seeds too")
+    p.add_argument("--test-pick", choices=TEST_PICKS, default=d.test_pick,
+                   help="the iteration of each training seed the test drives: the last, or the one with the "
+                        "highest validation DS (chosen by the validation seeds alone)")
     p.add_argument("--max-episode-steps", type=int, default=d.max_episode_steps, help="truncate DAgger episodes")
     p.add_argument("--workers", type=int, default=d.workers, help="training seeds run at once")
     p.add_argument("--intention-obs", choices=INTENTION_SOURCES, default=None,
@@ -551,6 +581,7 @@ def main(argv: list[str] | None = None) -> int:
                            seeds=a.seeds, expert_episodes=a.expert_episodes, expert_data=tuple(a.expert_data),
                            other_task_data=tuple(a.other_task_data),
                            val_episodes=a.val_episodes, test_episodes=a.test_episodes, test_bc=a.test_bc,
+                           test_pick=a.test_pick,
                            max_episode_steps=a.max_episode_steps, workers=a.workers,
                            intention_obs=a.intention_obs, stall_s=a.stall_s, teacher=a.teacher,
                            bus_stop_obs=a.bus_stop_obs, intent_summary=a.intent_summary,
