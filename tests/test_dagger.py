@@ -276,3 +276,20 @@ def test_test_pick_chooses_by_validation_alone():
     assert summary["iterations"] == [1, 0] and summary["env_frames"] == 125.0  # the picked policies' own
     assert summary["run_env_frames"] == 200.0  # what the run spent to choose them
     assert summary["wall_s_mean"] == 4.5  # iterations up to the picked one: 6 and 3 s
+
+
+def test_shipped_dagger_policy_loads_weights_only_and_drives_the_route():
+    from agents.scripts.utils import load_policy
+
+    path = "assets/policies/dagger_bus_route.pt"
+    torch.load(path, weights_only=True)
+    drv = make_driver(f"policy:{path}")
+    assert drv.intention_obs == "ground_truth" and load_policy(path)[1]["network"]["lead"]
+    env = tasks.load("bus_route", seed=1000000)
+    ts = env.reset()
+    drv.reset(env)
+    for _ in range(30):
+        a = np.asarray(drv.act(ts))
+        assert a.shape == (3,) and np.all(np.isfinite(a))
+        ts = env.step(a)
+    assert env.task.world.ego_speed > 0.5  # it pulls away from the start
