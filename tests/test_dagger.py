@@ -275,7 +275,8 @@ def test_test_pick_chooses_by_validation_alone():
     summary = test_summary(best, "dagger", {"dagger_seed0": test, "dagger_seed1": test}, [seed0, seed1])
     assert summary["iterations"] == [1, 0] and summary["env_frames"] == 125.0  # the picked policies' own
     assert summary["run_env_frames"] == 200.0  # what the run spent to choose them
-    assert summary["wall_s_mean"] == 4.5  # iterations up to the picked one: 6 and 3 s
+    assert summary["wall_s_mean"] == 9.0  # every iteration ran to choose: 3 x 3 s per seed
+    assert test_summary(last, "dagger", {"dagger_seed0": test}, [seed0])["wall_s_mean"] == 9.0
 
 
 def test_shipped_dagger_policy_loads_weights_only_and_drives_the_route():

@@ -409,8 +409,10 @@ def test_summary(cfg: DaggerConfig, algo: str, evals: dict[str, list[dict]],
     row["run_env_frames"] = float(np.mean([c[-1]["frames"] for c in curves]))
     row["updates_mean"] = 0.0  # BC: gradient steps, not RL updates (as in the learning comparison's table)
     # the run's wall time up to that policy: collection, training and validation of every iteration so far
-    row["wall_s_mean"] = float(np.mean([sum(sum(r["wall_s"].values()) for r in c[: f["iteration"] + 1])
-                                        for c, f in zip(curves, final)]))
+    # (every iteration when the validation chose among them)
+    upto = [len(c) if algo == "dagger" and cfg.test_pick == "best_validation" else f["iteration"] + 1
+            for c, f in zip(curves, final)]
+    row["wall_s_mean"] = float(np.mean([sum(sum(r["wall_s"].values()) for r in c[:n]) for c, n in zip(curves, upto)]))
     return row
 
 
