@@ -269,7 +269,8 @@ class ObservationDriverPolicy:
         # the driver itself)
         bd = tensordict.batch_dims
         if bd == 0:  # one environment, not batched: the entries are its observations as they are
-            if tensordict.get("is_init", None) is not None and bool(tensordict.get("is_init")):
+            init = tensordict.get("is_init", None)
+            if init is not None and bool(init):
                 self.drivers[0].reset(None)
             obs = {k: tensordict.get(k).numpy() for k in self.keys}
             tensordict.set("action", torch.from_numpy(observation_driver_action(self.drivers[0], obs)))
